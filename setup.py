@@ -43,6 +43,7 @@ setup(
         "numpy>=1.26",
         "scipy>=1.11",
         "osqp>=1.0",
+        "numba>=0.59",  # compiled condensing / QP assembly (lpv_mpc_controller/kernels.py)
         "PyYAML>=6.0",
         "rosbags>=0.10",
         "mcap>=1.2",

@@ -3,8 +3,10 @@
 For each controller and horizon Np = Nc in (10, 20, 40), runs the U-shape closed loop (thesis
 weights, Ts 0.05 s) and prints the median and p99 of the whole controller step (model evaluation,
 condensing, OSQP update, solve) next to OSQP's own solve time and its update time (data update with
-KKT refactorisation) measured in the same run. Targets (lpv, Np 10, 2-core machine): median
-<= 0.2 ms, p99 <= 0.5 ms, whole step <= 2.5x OSQP's time; nmpc median <= 1 ms.
+KKT refactorisation) measured in the same run, and the median time spent outside OSQP (model,
+condensing, QP assembly, plan, Python calls). Targets (lpv, Np 10, 2-core machine): median
+<= 0.2 ms, p99 <= 0.5 ms, whole step <= 2.5x OSQP's solve time; nmpc median <= 1 ms.
+``LPV_MPC_KERNELS=numpy`` measures the numpy reference path instead of the compiled kernels.
 Usage: python bench/step_latency.py [--duration 60] [--controllers lpv,nmpc] [--horizons 10,20,40]
 """
 import argparse
@@ -26,11 +28,14 @@ def main():
     ap.add_argument("--controllers", default=",".join(CONTROLLERS))
     ap.add_argument("--horizons", default="10,20,40")
     args = ap.parse_args()
+    from lpv_mpc_controller import kernels
     print(f"# step latency, {args.scenario} {args.duration:.0f} s, {platform.processor() or platform.machine()}, "
-          f"{os.cpu_count()} cores, OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}")
+          f"{os.cpu_count()} cores, OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}, "
+          f"kernels: {'numba' if kernels.AVAILABLE else 'numpy'}")
     print("| controller | Np=Nc | steps | step median [ms] | step p99 [ms] | OSQP solve median [ms] | "
-          "OSQP update median [ms] | step / solve | step / (solve + update) | QPs per step |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "OSQP update median [ms] | outside OSQP median [us] | step / solve | step / (solve + update) | "
+          "QPs per step |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     ref = make_reference(args.scenario)
     for name in args.controllers.split(","):
         for h in map(int, args.horizons.split(",")):
@@ -56,7 +61,8 @@ def main():
             st, so, up = (np.array(v) * 1e3 for v in (steps_s, solve_s, upd_s))
             note = f" (stopped: {r.aborted.split(':')[0]})" if r.aborted else ""
             print(f"| {name}{note} | {h} | {len(st)} | {np.median(st):.3f} | {np.percentile(st, 99):.3f} | "
-                  f"{np.median(so):.3f} | {np.median(up):.3f} | {np.median(st) / np.median(so):.1f} | "
+                  f"{np.median(so):.3f} | {np.median(up):.3f} | {np.median(st - so - up) * 1e3:.1f} | "
+                  f"{np.median(st) / np.median(so):.1f} | "
                   f"{np.median(st) / np.median(so + up):.1f} | {np.mean(nqp):.2f} |", flush=True)
 
 

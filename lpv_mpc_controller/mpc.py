@@ -19,6 +19,10 @@ from:
 OSQP is set up once; afterwards only values are updated in place (fixed sparsity). Solves are
 warm-started from the shifted previous plan. A QP that fails is counted and answered by the
 shifted previous plan (documented fallback), never by a NaN or an exception.
+
+The arithmetic around OSQP (LPV model, condensing, QP assembly, plan) runs in compiled kernels
+(:mod:`lpv_mpc_controller.kernels`, numba) when numba is installed; the numpy methods below
+(``*_numpy``) are the reference implementation and the fallback, and a test checks they agree.
 """
 from __future__ import annotations
 
@@ -32,6 +36,7 @@ import scipy.sparse as sp
 
 from av_plant_sim.vehicle import rhs
 from lpv_mpc_av.params import ControllerConfig
+from lpv_mpc_controller import kernels
 from lpv_mpc_controller.prediction import jacobians
 
 _SOLVED = {osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
@@ -39,7 +44,7 @@ INF = 1e30  # OSQP_INFTY
 I6 = np.eye(6)
 
 
-@dataclass
+@dataclass(slots=True)
 class MPCResult:
     """One controller step. ``u`` is the command to apply: (delta [rad], a [m/s^2])."""
     u: np.ndarray
@@ -71,13 +76,6 @@ class MPCResult:
     slack: np.ndarray = field(default_factory=lambda: np.zeros(3))  # soft Vx, Vy, accel violations
 
 
-class _QPResult:
-    __slots__ = ("x", "info")
-
-    def __init__(self, x, info):
-        self.x, self.info = x, info
-
-
 class _QP:
     """Update-and-solve on an OSQP instance set up once.
 
@@ -86,31 +84,39 @@ class _QP:
     OSQP's own warm-started solve of these small QPs. Falls back to the public API otherwise.
     """
 
-    def __init__(self, solver):
+    def __init__(self, solver, q, l, u, Px, Ax, x0):
+        """``q, l, u, Px, Ax, x0``: the arrays (updated in place by the caller) sent at each solve."""
         self.solver = solver
+        self.data = (q, l, u, Px, Ax, x0)
         ext = getattr(solver, "_solver", None)
         self.ext = ext if all(hasattr(ext, n) for n in ("update_data_vec", "update_data_mat", "warm_start",
                                                           "solve", "info", "solution")) else None
 
-    def solve(self, q, l, u, Px, Ax, x0):
+    def solve(self):
+        """Send the current data and warm start, solve; returns (solution x or None, info)."""
+        q, l, u, Px, Ax, x0 = self.data
         ext = self.ext
         if ext is None:
             s = self.solver
             s.update(q=q, l=l, u=u, Px=Px, Ax=Ax)
             s.warm_start(x=x0)
             r = s.solve(raise_error=False)
-            return _QPResult(r.x, r.info)
-        ext.update_data_vec(q=q, l=l, u=u)
-        ext.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+            return r.x, r.info
+        ext.update_data_vec(q, l, u)
+        ext.update_data_mat(Px, None, Ax, None)
         ext.warm_start(x0, None)
         ext.solve()
-        return _QPResult(ext.solution.x, ext.info)
+        return ext.solution.x, ext.info
 
 
 class MPC:
     """A condensed MPC of one formulation. Call :meth:`step` once per control period."""
 
-    def __init__(self, cfg: ControllerConfig, operating_point=None):
+    def __init__(self, cfg: ControllerConfig, operating_point=None, *, compiled: bool | None = None):
+        """``compiled``: use the numba kernels (default: when numba is available)."""
+        self.compiled = kernels.AVAILABLE if compiled is None else bool(compiled)
+        if self.compiled and not kernels.AVAILABLE:
+            raise RuntimeError("compiled kernels requested but numba is not available")
         self.cfg = cfg
         self.p = cfg.vehicle
         self.c = cfg.constraints
@@ -123,7 +129,6 @@ class MPC:
         self._build_qp()
         nd = self.nd
         self._diag_s = (np.arange(nd, self.nz), np.arange(nd, self.nz))
-        self._z0 = np.zeros(self.nz)
         self.set_weights(cfg.weights)
         self.operating_point = None
         if self.formulation in ("lpv", "lpv-thesis"):
@@ -131,6 +136,29 @@ class MPC:
         if self.formulation == "lti" and operating_point is not None:
             self.set_operating_point(*operating_point)
         self.reset()
+        if self.compiled:
+            self._warm_up()
+
+    def _warm_up(self):
+        """Call each kernel of this formulation once on the workspace, so that loading (or, on a
+        machine's first run, compiling) the compiled code happens here and not in the first
+        control period. Only per-step parts of the workspace are written; they are recomputed
+        at every step."""
+        N, Nc = self.N, self.Nc
+        x0 = np.zeros(6)
+        x0[0] = max(self.c.vx_min, 1.0)
+        u0, ref, du = np.zeros(2), np.zeros((N, 6)), np.zeros((Nc, 2))
+        ws = self.ws
+        if self.formulation in ("lpv", "lpv-thesis"):
+            px, pu = self._no_prev
+            kernels.lpv_assemble(ws.f, ws.i, x0, u0, ref, px, pu, du, False, self.formulation == "lpv")
+        else:
+            if self.formulation == "ltv":
+                kernels.ltv_model(ws.f, ws.i, x0, u0)
+            elif self.formulation == "nmpc":
+                kernels.rollout(ws.f, ws.i, x0, np.zeros((N, 2)), np.empty((N + 1, 6)), True)
+            kernels.assemble(ws.f, ws.i, x0, u0, ref, du)
+        kernels.finish(ws.f, ws.i, np.zeros(self.nz), u0, np.empty(self._nout))
 
     # ------------------------------------------------------------------ setup
     def _build_qp(self):
@@ -140,48 +168,60 @@ class MPC:
         Decisions are scaled increments w = du / du_max (|w| <= 1), which conditions the QP well.
         One slack per soft family (Vx, Vy, net acceleration) relaxes both sides of every row of
         the family (row + s >= lo, row - s <= hi) with a quadratic penalty, so the QP is always
-        feasible; a negative slack only tightens, so the optimum never takes one.
+        feasible; a negative slack only tightens, so the optimum never takes one. Row i of a soft
+        block depends only on the increments du_0..du_min(i, Nc-1) (lower block-triangular), and
+        only those entries are stored.
         """
         N, Nc, nd, nz = self.N, self.Nc, self.nd, self.nz
         c = self.c
-        self.dscale = np.tile([c.ddelta_max, c.daccel_max], Nc)
-        self.r_delta = nd
-        self.r_dense = nd + Nc
-        m = self.r_dense + 6 * N
-        self.m = m
-        Mt = np.zeros((nz, m))  # transpose of the constraint matrix
-        mask = np.zeros((nz, m), dtype=bool)
+        r_delta, b = nd, nd + Nc
+        m = b + 6 * N
+        self.r_delta, self.r_dense, self.m = r_delta, b, m
+        # du_l moves u_i for l <= min(i, Nc - 1)
+        self.k_active = [min(i, Nc - 1) + 1 for i in range(N)]
+        mask = np.zeros((nz, m), dtype=bool)  # pattern of the transposed constraint matrix
+        mask[np.arange(nd), np.arange(nd)] = True
+        for j in range(Nc):
+            mask[2 * np.arange(j + 1), r_delta + j] = True
+        for k in range(6):
+            for i in range(N):
+                mask[:2 * self.k_active[i], b + k * N + i] = True
+        mask[nd + np.repeat([0, 0, 1, 1, 2, 2], N), b + np.arange(6 * N)] = True
+        A_idx = np.flatnonzero(mask.ravel())
+        pm = np.zeros((nz, nz), dtype=bool)  # Hessian: dense w block, diagonal slack block
+        pm[:nd, :nd] = np.tril(np.ones((nd, nd), dtype=bool))
+        pm[np.arange(nd, nz), np.arange(nd, nz)] = True
+        P_idx = np.flatnonzero(pm.ravel())  # P symmetric: rows of tril(P) = columns of triu(P)
+        ws = self.ws = kernels.Workspace(N, Nc, nz, m, len(P_idx), len(A_idx), r_delta, b)
+        ws.P_idx[:], ws.A_idx[:] = P_idx, A_idx
+        ws.ncols[:] = 2 * np.array(self.k_active)
+        ws.hold[:] = np.array(self.k_active) - 1  # u_i = u_{min(i, Nc-1)}
+        self.P_idx, self.A_idx, self.ncols, self._hold = ws.P_idx, ws.A_idx, ws.ncols, ws.hold
+        # named views into the workspace (the arrays the kernels and the numpy path share)
+        for name in ("A", "B", "cvec", "sched_x", "sched_u", "xf", "Gs", "P", "Mt", "q", "l", "u",
+                     "Px", "Ax", "dscale", "r2", "q2"):
+            setattr(self, name, getattr(ws, name))
+        self._z0 = ws.z0
+        p = self.p
+        ws.vp[:] = (p.mass, p.inertia_z, p.cornering_front, p.cornering_rear, p.lf, p.lr, p.mu * p.g)
+        ws.lim[:] = (c.vx_min, c.vx_max, c.vy_ratio, c.accel_min, c.accel_max, c.delta_max, self.ts)
+        self.dscale[:] = np.tile([c.ddelta_max, c.daccel_max], Nc)
+        Mt = self.Mt
         Mt[np.arange(nd), np.arange(nd)] = 1.0
         for j in range(Nc):
-            Mt[2 * np.arange(j + 1), nd + j] = c.ddelta_max
-        mask[Mt != 0] = True
-        mask[:nd, self.r_dense:] = True
-        b = self.r_dense
+            Mt[2 * np.arange(j + 1), r_delta + j] = c.ddelta_max
         # slack columns: + on lower-bounded rows, - on upper-bounded rows
         for k, (col, sign) in enumerate(((0, 1.0), (0, -1.0), (1, -1.0), (1, 1.0), (2, 1.0), (2, -1.0))):
             Mt[nd + col, b + k * N: b + (k + 1) * N] = sign
-            mask[nd + col, b + k * N: b + (k + 1) * N] = True
-        self.Mt = Mt
-        self.A_idx = np.flatnonzero(mask.ravel())
-        counts = mask.sum(axis=1)
-        indptr = np.concatenate([[0], np.cumsum(counts)])
+        indptr = np.concatenate([[0], np.cumsum(mask.sum(axis=1))])
         indices = np.concatenate([np.flatnonzero(mask[col]) for col in range(nz)])
-        A = sp.csc_matrix((Mt.ravel()[self.A_idx], indices, indptr), shape=(m, nz))
-        # Hessian: dense w block, diagonal slack block (upper triangle, CSC)
-        pm = np.zeros((nz, nz), dtype=bool)
-        pm[:nd, :nd] = np.tril(np.ones((nd, nd), dtype=bool))
-        pm[np.arange(nd, nz), np.arange(nd, nz)] = True
-        self.P = np.zeros((nz, nz))
-        self.P_idx = np.flatnonzero(pm.ravel())  # P symmetric: rows of tril(P) = columns of triu(P)
-        p_counts = pm.sum(axis=1)
-        p_indptr = np.concatenate([[0], np.cumsum(p_counts)])
-        p_indices = np.concatenate([np.flatnonzero(pm[j]) for j in range(nz)])
+        A = sp.csc_matrix((Mt.ravel()[A_idx], indices, indptr), shape=(m, nz))
         self.P[:nd, :nd] = np.eye(nd)
         self.P[nd:, nd:] = np.eye(3)
-        P = sp.csc_matrix((self.P.ravel()[self.P_idx], p_indices, p_indptr), shape=(nz, nz))
-        self.q = np.zeros(nz)
-        self.l = np.full(m, -INF)
-        self.u = np.full(m, INF)
+        p_indptr = np.concatenate([[0], np.cumsum(pm.sum(axis=1))])
+        p_indices = np.concatenate([np.flatnonzero(pm[j]) for j in range(nz)])
+        P = sp.csc_matrix((self.P.ravel()[P_idx], p_indices, p_indptr), shape=(nz, nz))
+        self.l[:], self.u[:] = -INF, INF
         self.l[:nd], self.u[:nd] = -1.0, 1.0
         s = self.cfg.mpc
         self.solver = osqp.OSQP()
@@ -189,21 +229,14 @@ class MPC:
                           eps_abs=s.eps_abs, eps_rel=s.eps_rel, max_iter=s.max_iter,
                           warm_starting=True, adaptive_rho=True,
                           # a fixed interval keeps OSQP deterministic (the default adapts to timing)
-                          adaptive_rho_interval=25, check_termination=5, scaling=s.osqp_scaling)
-        self._qp = _QP(self.solver)
-        # prediction workspaces
-        self.A = np.zeros((N, 6, 6))
-        self.B = np.zeros((N, 6, 2))
-        self.cvec = np.zeros((N, 6))
-        self.G = np.zeros((N, 6, nd))
-        self.xf = np.zeros((N + 1, 6))
-        self.sched_x = np.zeros((N, 6))
-        self.sched_u = np.zeros((N, 2))
-        # du_l contributes to u_i for l <= min(i, Nc - 1)
-        self.k_active = [min(i, Nc - 1) + 1 for i in range(N)]
+                          adaptive_rho_interval=25, check_termination=s.osqp_check_termination,
+                          scaling=s.osqp_scaling)
+        self._qp = _QP(self.solver, self.q, self.l, self.u, self.Px, self.Ax, self._z0)
+        self._nout = nd + 2 * N + 6 * (N + 1) + 3  # du | u_plan | x_pred | slack of one result
+        self.G = np.zeros((N, 6, nd))    # numpy path: sensitivity of x_{i+1} to the increments du
+        self._no_prev = (np.zeros((N + 1, 6)), np.zeros((N, 2)))
         self._S0 = np.zeros((6, nd))
         self._warm = np.zeros((Nc, 2))
-        self._hold = np.array(self.k_active) - 1  # u_i = u_{min(i, Nc-1)}
         # per-step views used by _condense (the arrays are allocated once and updated in place)
         self._cviews = [(self.A[i], self.xf[i], self.xf[i + 1], i, self.G[i],
                          self.G[i].reshape(6, Nc, 2)[:, :self.k_active[i], :], self.B[i][:, None, :])
@@ -217,7 +250,9 @@ class MPC:
         self.qbar = qv
         self.qbar2 = 2.0 * qv
         self.rbar = np.tile(np.asarray(weights.r, dtype=float), self.Nc)
-        self.rdiag2 = np.diag(2.0 * self.rbar * self.dscale ** 2)
+        self.r2[:] = 2.0 * self.rbar * self.dscale ** 2
+        self.rdiag2 = np.diag(self.r2)
+        self.q2[:] = self.qbar2.reshape(N, 6)
         self.P[self._diag_s] = 2.0 * self.cfg.mpc.slack_weight  # constant slack block
         self.weights = weights
 
@@ -260,11 +295,17 @@ class MPC:
     _BD_IDX = np.array([0, 2, 6])
 
     def _lpv_model(self, x0, u_prev, heading: bool):
-        """Ad = I + Ts A(sched), Bd = Ts B(sched) of the thesis LPV form, written in place.
+        """Ad = I + Ts A(sched), Bd = Ts B(sched) of the thesis LPV form, written in place."""
+        if not self.compiled:
+            return self._lpv_model_numpy(x0, u_prev, heading)
+        has_prev = self.prev_x_pred is not None
+        px, pu = (self.prev_x_pred, self.prev_u_plan) if has_prev else self._no_prev
+        kernels.lpv_model(self.ws.f, self.ws.i, x0, u_prev, px, pu, has_prev, heading)
 
-        Same expressions as :func:`prediction.lpv_matrices` (a test checks they agree), fused
-        with the Euler discretisation so a horizon costs a few vectorised operations.
-        """
+    def _lpv_model_numpy(self, x0, u_prev, heading: bool):
+        """Reference implementation of :meth:`_lpv_model`: same expressions as
+        :func:`prediction.lpv_matrices` (a test checks they agree), fused with the Euler
+        discretisation so a horizon costs a few vectorised operations."""
         self._schedule(x0, u_prev)
         sx = self.sched_x
         p, ts, N = self.p, self.ts, self.N
@@ -320,6 +361,8 @@ class MPC:
         return Jx, Ju
 
     def _ltv_model(self, x0, u_prev):
+        if self.compiled:
+            return kernels.ltv_model(self.ws.f, self.ws.i, x0, u_prev)
         x = np.asarray(x0, dtype=float).reshape(1, 6).copy()
         x[0, 0] = max(x[0, 0], self.c.vx_min)
         u = np.asarray(u_prev, dtype=float).reshape(1, 2)
@@ -348,10 +391,20 @@ class MPC:
         return xf, self.G
 
     def _solve_qp(self, x0, u_prev, ref, warm_du):
+        """Condense and assemble the QP for the model in (A, B, cvec), solve it; returns
+        (z = (w, s) or None, OSQP info)."""
+        if self.compiled:
+            kernels.assemble(self.ws.f, self.ws.i, x0, u_prev, ref, warm_du)
+        else:
+            self._assemble_numpy(x0, u_prev, ref, warm_du)
+        return self._qp.solve()
+
+    def _assemble_numpy(self, x0, u_prev, ref, warm_du):
+        """Reference implementation of the condensing and QP assembly (the kernel's oracle)."""
         N, nd = self.N, self.nd
         xf, G = self._condense(x0, u_prev)
         c = self.c
-        Gs = G * self.dscale  # sensitivity to the scaled decisions
+        Gs = np.multiply(G, self.dscale, out=self.Gs)  # sensitivity to the scaled decisions
         Gf = Gs.reshape(6 * N, nd)
         err = (xf[1:] - ref).ravel()
         GQ = Gf.T * self.qbar2  # 2 G' Q
@@ -388,38 +441,48 @@ class MPC:
         up[self.r_delta:self.r_dense] = c.delta_max - d0
         z0 = self._z0
         z0[:nd] = warm_du.ravel() / self.dscale
-        res = self._qp.solve(self.q, lo, up, P.ravel()[self.P_idx], Mt.ravel()[self.A_idx], z0)
-        return res, xf, G
+        np.take(P.ravel(), self.P_idx, out=self.Px)
+        np.take(Mt.ravel(), self.A_idx, out=self.Ax)
 
-    def _finish(self, res, xf, G, u_prev, t0, iters, solve_s, n_qp):
-        N, nd = self.N, self.nd
-        status_val = res.info.status_val
-        z = res.x
-        ok = status_val in _SOLVED and z is not None and math.isfinite(z.sum())
+    def _finish(self, z, info, u_prev, t0, iters, solve_s, update_s, n_qp):
+        """The result of a step from the QP solution z (or the fallback plan when the QP failed)."""
+        N, Nc, nd = self.N, self.Nc, self.nd
+        ok = info.status_val in _SOLVED and z is not None
         if ok:
-            du = (z[:nd] * self.dscale).reshape(self.Nc, 2)
-            status = res.info.status
-            slack = np.abs(z[nd:])
+            out = np.empty(self._nout)
+            if self.compiled:
+                ok = kernels.finish(self.ws.f, self.ws.i, z, u_prev, out)
+            else:
+                out[:nd] = z[:nd] * self.dscale
+                out[nd:nd + 2 * N] = (u_prev + np.cumsum(out[:nd].reshape(Nc, 2), axis=0)[self._hold]).ravel()
+                xp = out[nd + 2 * N:-3].reshape(N + 1, 6)
+                xp[:] = self.xf
+                xp[1:] += (self.Gs.reshape(6 * N, nd) @ z[:nd]).reshape(N, 6)
+                np.abs(z[nd:], out=out[-3:])
+                ok = math.isfinite(out.sum())
+        if ok:
+            du = out[:nd].reshape(Nc, 2)
+            u_plan = out[nd:nd + 2 * N].reshape(N, 2)
+            x_pred = out[nd + 2 * N:-3].reshape(N + 1, 6)
+            slack = out[-3:]
+            status = info.status
         else:
             self.qp_failures += 1
-            du = np.zeros((self.Nc, 2))
+            du = np.zeros((Nc, 2))
             du[:-1] = self.prev_du[1:]
-            status = f"fallback: {res.info.status}"
+            status = f"fallback: {info.status}"
             slack = np.zeros(3)
-        c = self.c
-        u_plan = u_prev + np.cumsum(du, axis=0)[self._hold]
-        if not ok:
+            u_plan = u_prev + np.cumsum(du, axis=0)[self._hold]
             # the shifted plan must still respect the hard input limits
+            c = self.c
             np.clip(u_plan[:, 0], -c.delta_max, c.delta_max, out=u_plan[:, 0])
-        x_pred = xf.copy()
-        x_pred[1:] += (G.reshape(6 * N, nd) @ du.ravel()).reshape(N, 6)
+            x_pred = self.xf.copy()
+            x_pred[1:] += (self.Gs.reshape(6 * N, nd) @ (du.ravel() / self.dscale)).reshape(N, 6)
         self.prev_du = du
         self.prev_x_pred = x_pred
         self.prev_u_plan = u_plan
-        u = u_plan[0].copy()
-        return MPCResult(u=u, du_plan=du, u_plan=u_plan, x_pred=x_pred, status=status, solved=ok,
-                         qp_iterations=iters, qp_solve_s=solve_s, step_s=time.perf_counter() - t0,
-                         n_qp=n_qp, slack=slack, limits=self.c)
+        return MPCResult(u_plan[0].copy(), du, u_plan, x_pred, status, ok, iters, solve_s,
+                         time.perf_counter() - t0, n_qp, update_s, self.c, slack)
 
     def shifted_warm_start(self):
         """The previous plan's increments shifted by one step (last one zero)."""
@@ -433,10 +496,19 @@ class MPC:
         """One control step from state ``x0`` (heading continuous), previous input ``u_prev`` and
         reference states ``ref`` (Np, 6) for the predicted steps 1..Np."""
         t0 = time.perf_counter()
-        x0 = np.asarray(x0, dtype=float)
-        u_prev = np.asarray(u_prev, dtype=float)
-        warm = self.shifted_warm_start()
+        x0 = np.ascontiguousarray(x0, dtype=float)
+        u_prev = np.ascontiguousarray(u_prev, dtype=float)
+        ref = np.ascontiguousarray(ref, dtype=float)
         f = self.formulation
+        if self.compiled and f in ("lpv", "lpv-thesis"):
+            # model, condensing and QP assembly in one compiled call (warm start: shifted prev_du)
+            has_prev = self.prev_x_pred is not None
+            px, pu = (self.prev_x_pred, self.prev_u_plan) if has_prev else self._no_prev
+            kernels.lpv_assemble(self.ws.f, self.ws.i, x0, u_prev, ref, px, pu, self.prev_du, has_prev,
+                                 f == "lpv")
+            z, info = self._qp.solve()
+            return self._finish(z, info, u_prev, t0, info.iter, info.solve_time, info.update_time, 1)
+        warm = self.shifted_warm_start()
         if f == "nmpc":
             return self._step_nmpc(x0, u_prev, ref, warm, t0)
         if f == "lpv":
@@ -448,14 +520,16 @@ class MPC:
         elif self.operating_point is None:
             raise RuntimeError("lti needs set_operating_point() before its first step")
         # lti: matrices fixed at set_operating_point()
-        res, xf, G = self._solve_qp(x0, u_prev, ref, warm)
-        out = self._finish(res, xf, G, u_prev, t0, res.info.iter, res.info.solve_time, 1)
-        out.qp_update_s = res.info.update_time
-        return out
+        z, info = self._solve_qp(x0, u_prev, ref, warm)
+        return self._finish(z, info, u_prev, t0, info.iter, info.solve_time, info.update_time, 1)
 
     def _rollout(self, x0, u_plan):
         """Nonlinear Euler rollout of the controller model (what nmpc's horizon problem uses)."""
         N, ts, p = self.N, self.ts, self.p
+        if self.compiled:
+            xs = np.empty((N + 1, 6))
+            kernels.rollout(self.ws.f, self.ws.i, x0, np.ascontiguousarray(u_plan, dtype=float), xs, False)
+            return xs
         xs = np.empty((N + 1, 6))
         xs[0] = x0
         x = tuple(x0)
@@ -472,26 +546,29 @@ class MPC:
         du = warm
         u_plan = u_prev + np.cumsum(du, axis=0)[self._hold]
         iters, solve_s, update_s, n_qp = 0, 0.0, 0.0, 0
-        res = xf = G = None
+        z = info = None
         for _ in range(s.nmpc_max_iter):
-            xs = self._rollout(x0, u_plan)
-            Ad, Bd = self._linearise_along(xs[:-1], u_plan)
-            self.cvec[:] = xs[1:] - np.matmul(Ad, xs[:-1, :, None])[:, :, 0] - np.matmul(Bd, u_plan[:, :, None])[:, :, 0]
-            res, xf, G = self._solve_qp(x0, u_prev, ref, du)
-            iters += res.info.iter
-            solve_s += res.info.solve_time
-            update_s += res.info.update_time
+            if self.compiled:
+                kernels.rollout(self.ws.f, self.ws.i, x0, u_plan, np.empty((self.N + 1, 6)), True)
+            else:
+                xs = self._rollout(x0, u_plan)
+                Ad, Bd = self._linearise_along(xs[:-1], u_plan)
+                self.cvec[:] = (xs[1:] - np.matmul(Ad, xs[:-1, :, None])[:, :, 0]
+                                - np.matmul(Bd, u_plan[:, :, None])[:, :, 0])
+            z, info = self._solve_qp(x0, u_prev, ref, du)
+            iters += info.iter
+            solve_s += info.solve_time
+            update_s += info.update_time
             n_qp += 1
-            if res.info.status_val not in _SOLVED or res.x is None or not math.isfinite(res.x.sum()):
+            if info.status_val not in _SOLVED or z is None or not math.isfinite(z.sum()):
                 break
-            du_new = (res.x[:self.nd] * self.dscale).reshape(self.Nc, 2)
+            du_new = (z[:self.nd] * self.dscale).reshape(self.Nc, 2)
             u_new = u_prev + np.cumsum(du_new, axis=0)[self._hold]
             change = float(np.max(np.abs(u_new - u_plan)))
             du, u_plan = du_new, u_new
             if change < s.nmpc_tol:
                 break
-        out = self._finish(res, xf, G, u_prev, t0, iters, solve_s, n_qp)
-        out.qp_update_s = update_s
+        out = self._finish(z, info, u_prev, t0, iters, solve_s, update_s, n_qp)
         if out.solved:
             # report the nonlinear prediction of the converged plan
             out.x_pred = self._rollout(x0, out.u_plan)

@@ -67,10 +67,12 @@ def test_osqp_is_set_up_once_and_only_updated(monkeypatch):
         calls["setup"] += 1
         return real_setup(self, *a, **k)
 
-    def solve(self, q, l, u, Px, Ax, x0):
+    def solve(self):
         calls["solve"] += 1
-        calls["sizes"].add((Px.size, Ax.size, q.size, l.size))  # values only: fixed sparsity
-        return real_solve(self, q, l, u, Px, Ax, x0)
+        q, l, u, Px, Ax, x0 = self.data
+        # values only, written in place into the same arrays: fixed sparsity
+        calls["sizes"].add((Px.size, Ax.size, q.size, l.size) + tuple(id(a) for a in self.data))
+        return real_solve(self)
 
     monkeypatch.setattr(osqp.OSQP, "setup", setup)
     monkeypatch.setattr(mpc_mod._QP, "solve", solve)

@@ -1,0 +1,496 @@
+"""Compiled kernels of the condensed MPC step (numba); the numpy code in mpc.py is the reference.
+
+Written in numpy, one controller step costs about a hundred small array operations around a QP
+that OSQP solves in tens of microseconds, so Python, not OSQP, dominated the step. These kernels
+do the same arithmetic in two compiled calls per QP:
+
+- :func:`lpv_assemble` (``lpv``, ``lpv-thesis``): scheduling on the shifted previous prediction,
+  the Euler-discretised LPV matrices Ad = I + Ts A(sched), Bd = Ts B(sched) (with the heading
+  columns and their affine term for ``lpv``), the shifted warm start, then :func:`assemble`'s work;
+- :func:`assemble` (every formulation, model given): free response and sensitivity of the
+  prediction to the scaled increments w = du / du_max, Hessian 2 G'QG + 2R, gradient, the
+  prediction-dependent constraint rows and bounds, the warm start, and the gather into OSQP's
+  CSC value arrays;
+- :func:`finish`: increments, input plan, predicted states and slacks from the QP solution;
+- :func:`ltv_model` and :func:`rollout`: the Jacobian linearisation of ``ltv`` and the nonlinear
+  rollout plus re-linearisation of ``nmpc`` (same expressions as prediction.jacobians).
+
+All persistent arrays live in one float workspace and one int workspace (:class:`Workspace`);
+the MPC holds named numpy views into them, so a kernel call unboxes a handful of arguments
+instead of thirty (numba's per-argument cost is about 50 ns). The sensitivity is lower
+block-triangular (step i depends on the increments 0..min(i, Nc-1)) and the bicycle model's
+Ad has a fixed pattern of structural zeros; the loops skip both (a step whose Ad breaks the
+pattern is multiplied in full). Results agree with the numpy path to rounding (a test checks
+1e-9) and are deterministic. ``LPV_MPC_KERNELS=numpy`` selects the numpy path; so does a
+missing numba. Compiled code is cached on disk (numba ``cache=True``): only the first process
+on a machine pays the compilation, a few seconds.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+try:  # pragma: no cover - which branch runs depends on the machine
+    if os.environ.get("LPV_MPC_KERNELS", "numba") == "numpy":
+        raise ImportError("numpy path selected by LPV_MPC_KERNELS=numpy")
+    import numba
+    AVAILABLE = True
+except ImportError:
+    numba = None
+    AVAILABLE = False
+
+
+def _jit(fn):
+    return numba.njit(cache=True, nogil=True)(fn) if AVAILABLE else fn
+
+
+# Float workspace parts, in order. Sizes in terms of N (prediction), Nc (control), nz (QP
+# variables), m (QP rows), nP / nA (stored values of P / A).
+FLOAT_PARTS = ("A", "B", "cvec", "sched_x", "sched_u", "xf", "Gs", "P", "Mt",
+               "q", "l", "u", "z0", "Px", "Ax", "vp", "lim", "dscale", "r2", "q2")
+INT_PARTS = ("dims", "ncols", "hold", "P_idx", "A_idx")
+N_DIMS = 8  # dims = (N, Nc, nz, m, nP, nA, first delta row, first soft row)
+
+
+@_jit
+def float_offsets(N, Nc, nz, m, nP, nA):
+    nd = 2 * Nc
+    sizes = (N * 36, N * 12, N * 6, N * 6, N * 2, (N + 1) * 6, N * 6 * nd, nz * nz, nz * m,
+             nz, m, m, nz, nP, nA, 7, 7, nd, nd, N * 6)
+    off = np.zeros(len(sizes) + 1, dtype=np.int64)
+    k = 0
+    for s in sizes:
+        off[k + 1] = off[k] + s
+        k += 1
+    return off
+
+
+@_jit
+def int_offsets(N, nP, nA):
+    sizes = (N_DIMS, N, N, nP, nA)
+    off = np.zeros(len(sizes) + 1, dtype=np.int64)
+    k = 0
+    for s in sizes:
+        off[k + 1] = off[k] + s
+        k += 1
+    return off
+
+
+def float_shapes(N, Nc, nz, m, nP, nA):
+    nd = 2 * Nc
+    return ((N, 6, 6), (N, 6, 2), (N, 6), (N, 6), (N, 2), (N + 1, 6), (N, 6, nd), (nz, nz), (nz, m),
+            (nz,), (m,), (m,), (nz,), (nP,), (nA,), (7,), (7,), (nd,), (nd,), (N, 6))
+
+
+class Workspace:
+    """One float and one int buffer holding every persistent array of an MPC, with named views.
+
+    ``ws.A`` is a (N, 6, 6) numpy view into ``ws.f``; writing into a view writes the buffer the
+    kernels read. ``vp`` = (m, Iz, Cf, Cr, lf, lr, mu g); ``lim`` = (vx_min, vx_max, Vy ratio,
+    accel_min, accel_max, delta_max, Ts); ``dims`` = (N, Nc, nz, m, nP, nA, first delta row,
+    first soft row).
+    """
+
+    def __init__(self, N, Nc, nz, m, nP, nA, r_delta, r_soft):
+        off = np.asarray(float_offsets(N, Nc, nz, m, nP, nA))
+        self.f = np.zeros(int(off[-1]))
+        for k, (name, shape) in enumerate(zip(FLOAT_PARTS, float_shapes(N, Nc, nz, m, nP, nA))):
+            setattr(self, name, self.f[off[k]:off[k + 1]].reshape(shape))
+        ioff = np.asarray(int_offsets(N, nP, nA))
+        self.i = np.zeros(int(ioff[-1]), dtype=np.int64)
+        for k, name in enumerate(INT_PARTS):
+            setattr(self, name, self.i[ioff[k]:ioff[k + 1]])
+        self.dims[:] = (N, Nc, nz, m, nP, nA, r_delta, r_soft)
+
+
+@_jit
+def _dims(wi):
+    return wi[0], wi[1], wi[2], wi[3], wi[4], wi[5], wi[6], wi[7]
+
+
+@_jit
+def _lpv_model(ws, wi, x0, u_prev, prev_x, prev_u, has_prev, heading):
+    N, Nc, nz, m, nP, nA, r_delta, b = _dims(wi)
+    o = float_offsets(N, Nc, nz, m, nP, nA)
+    A = ws[o[0]:o[1]].reshape((N, 6, 6))
+    B = ws[o[1]:o[2]].reshape((N, 6, 2))
+    cvec = ws[o[2]:o[3]].reshape((N, 6))
+    sx = ws[o[3]:o[4]].reshape((N, 6))
+    su = ws[o[4]:o[5]].reshape((N, 2))
+    vp = ws[o[15]:o[16]]
+    ts, vx_min = ws[o[16] + 6], ws[o[16]]
+    m_, iz, cf, cr, lf, lr, mug = vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6]
+    for i in range(N):
+        # scheduling: the previous prediction shifted by one step; the first point is the state
+        if has_prev and i > 0:
+            for j in range(6):
+                sx[i, j] = prev_x[i + 1, j]
+        else:
+            for j in range(6):
+                sx[i, j] = x0[j]
+        if has_prev:
+            k = i + 1 if i < N - 1 else N - 1
+            su[i, 0] = prev_u[k, 0]
+            su[i, 1] = prev_u[k, 1]
+        else:
+            su[i, 0] = u_prev[0]
+            su[i, 1] = u_prev[1]
+        if sx[i, 0] < vx_min:
+            sx[i, 0] = vx_min
+        vx, vy, psi, d = sx[i, 0], sx[i, 1], sx[i, 2], su[i, 0]
+        sd, cd = np.sin(d), np.cos(d)
+        cp, sn = np.cos(psi), np.sin(psi)
+        ivx = ts / vx
+        # Ad = I + Ts A(sched): the same expressions as MPC._lpv_model_numpy
+        A[i, 0, 0] = 1.0 - mug * ivx
+        a01 = (cf / m_) * sd * ivx
+        A[i, 0, 1] = a01
+        A[i, 0, 3] = lf * a01 + ts * vy
+        A[i, 1, 1] = 1.0 - (cr + cf * cd) * (ivx / m_)
+        t = (cr * lr - cf * lf * cd) * ivx
+        A[i, 1, 3] = t / m_ - ts * vx
+        A[i, 3, 1] = t / iz
+        A[i, 3, 3] = 1.0 - (cf * lf * lf * cd + cr * lr * lr) * (ivx / iz)
+        A[i, 4, 0] = ts * cp
+        A[i, 4, 1] = -(ts * sn)
+        A[i, 5, 0] = ts * sn
+        A[i, 5, 1] = ts * cp
+        if heading:
+            h4 = -vx * sn - vy * cp          # d X'/d psi
+            h5 = vx * cp - vy * sn           # d Y'/d psi
+            cvec[i, 4] = -ts * h4 * psi
+            cvec[i, 5] = -ts * h5 * psi
+            A[i, 4, 2] = h4 * ts
+            A[i, 5, 2] = h5 * ts
+        B[i, 0, 0] = -(ts * cf / m_) * sd
+        B[i, 1, 0] = (ts * cf / m_) * cd
+        B[i, 3, 0] = (ts * cf * lf / iz) * cd
+
+
+@_jit
+def _off_pattern(Ai):
+    """True when Ad has a non-zero outside the bicycle model's pattern (rows Vx', Vy', r' on
+    columns Vx, Vy, r; psi' on r; X', Y' on Vx, Vy, psi; ones on the diagonal)."""
+    for r in (0, 1, 3):
+        if Ai[r, 2] != 0.0 or Ai[r, 4] != 0.0 or Ai[r, 5] != 0.0:
+            return True
+    if Ai[2, 0] != 0.0 or Ai[2, 1] != 0.0 or Ai[2, 4] != 0.0 or Ai[2, 5] != 0.0:
+        return True
+    for r in (4, 5):
+        if Ai[r, 3] != 0.0 or Ai[r, 9 - r] != 0.0:
+            return True
+    return False
+
+
+@_jit
+def _assemble(ws, wi, x0, u_prev, ref, warm, shift_warm):
+    N, Nc, nz, m, nP, nA, r_delta, b = _dims(wi)
+    nd = 2 * Nc
+    o = float_offsets(N, Nc, nz, m, nP, nA)
+    A = ws[o[0]:o[1]].reshape((N, 6, 6))
+    B = ws[o[1]:o[2]].reshape((N, 6, 2))
+    cvec = ws[o[2]:o[3]].reshape((N, 6))
+    xf = ws[o[5]:o[6]].reshape((N + 1, 6))
+    Gs = ws[o[6]:o[7]].reshape((N, 6, nd))
+    P = ws[o[7]:o[8]].reshape((nz, nz))
+    Mt = ws[o[8]:o[9]].reshape((nz, m))
+    q = ws[o[9]:o[10]]
+    lo = ws[o[10]:o[11]]
+    up = ws[o[11]:o[12]]
+    z0 = ws[o[12]:o[13]]
+    Px = ws[o[13]:o[14]]
+    Ax = ws[o[14]:o[15]]
+    lim = ws[o[16]:o[17]]
+    dscale = ws[o[17]:o[18]]
+    r2 = ws[o[18]:o[19]]
+    q2 = ws[o[19]:o[20]].reshape((N, 6))
+    io = int_offsets(N, nP, nA)
+    ncols = wi[io[1]:io[2]]
+    P_idx = wi[io[3]:io[4]]
+    A_idx = wi[io[4]:io[5]]
+    vx_min, vx_max, ratio, acc_min, acc_max, dmax, ts = lim[0], lim[1], lim[2], lim[3], lim[4], lim[5], lim[6]
+    u0, u1 = u_prev[0], u_prev[1]
+    for j in range(6):
+        xf[0, j] = x0[j]
+    # free response x_{i+1} = Ad x_i + Bd u_prev + c and sensitivity Gs_i = Ad Gs_{i-1} + Bd S
+    for i in range(N):
+        Ai, Bi = A[i], B[i]
+        for r in range(6):
+            s = cvec[i, r] + Bi[r, 0] * u0 + Bi[r, 1] * u1
+            for j in range(6):
+                s += Ai[r, j] * xf[i, j]
+            xf[i + 1, r] = s
+        nc = ncols[i]
+        ncp = ncols[i - 1] if i > 0 else 0
+        G = Gs[i]
+        if i > 0:
+            Gp = Gs[i - 1]
+            if _off_pattern(Ai):
+                for r in range(6):
+                    for a in range(ncp):
+                        s = 0.0
+                        for j in range(6):
+                            s += Ai[r, j] * Gp[j, a]
+                        G[r, a] = s
+            else:
+                for a in range(ncp):
+                    g0, g1, g2, g3, g4, g5 = Gp[0, a], Gp[1, a], Gp[2, a], Gp[3, a], Gp[4, a], Gp[5, a]
+                    G[0, a] = Ai[0, 0] * g0 + Ai[0, 1] * g1 + Ai[0, 3] * g3
+                    G[1, a] = Ai[1, 0] * g0 + Ai[1, 1] * g1 + Ai[1, 3] * g3
+                    G[2, a] = Ai[2, 2] * g2 + Ai[2, 3] * g3
+                    G[3, a] = Ai[3, 0] * g0 + Ai[3, 1] * g1 + Ai[3, 3] * g3
+                    G[4, a] = Ai[4, 0] * g0 + Ai[4, 1] * g1 + Ai[4, 2] * g2 + Ai[4, 4] * g4
+                    G[5, a] = Ai[5, 0] * g0 + Ai[5, 1] * g1 + Ai[5, 2] * g2 + Ai[5, 5] * g5
+        for r in range(6):
+            for a in range(ncp, nc):
+                G[r, a] = 0.0
+            for a in range(nc):
+                G[r, a] += Bi[r, a % 2] * dscale[a]
+    # Hessian 2 Gs'Q Gs + 2 R (lower triangle, gathered as OSQP's upper one) and gradient
+    for a in range(nd):
+        q[a] = 0.0
+        for c in range(a + 1):
+            P[a, c] = 0.0
+    for i in range(N):
+        nc = ncols[i]
+        for r in range(6):
+            w = q2[i, r]
+            if w == 0.0:
+                continue
+            g = Gs[i, r]
+            e = w * (xf[i + 1, r] - ref[i, r])
+            for a in range(nc):
+                q[a] += g[a] * e
+                ga = w * g[a]
+                Pa = P[a]
+                for c in range(a + 1):
+                    Pa[c] += ga * g[c]
+    for a in range(nd):
+        P[a, a] += r2[a]
+    # soft rows, one block of N each: Vx lo | Vx hi | Vy hi | Vy lo | Vx' lo | Vx' hi
+    its = 1.0 / ts
+    for i in range(N):
+        nc = ncols[i]
+        ncp = ncols[i - 1] if i > 0 else 0
+        for a in range(nc):
+            gvx = Gs[i, 0, a]
+            gvy = Gs[i, 1, a]
+            Mt[a, b + i] = gvx
+            Mt[a, b + N + i] = gvx
+            Mt[a, b + 2 * N + i] = gvy - ratio * gvx
+            Mt[a, b + 3 * N + i] = gvy + ratio * gvx
+            dg = gvx
+            if a < ncp:
+                dg -= Gs[i - 1, 0, a]
+            dg *= its
+            Mt[a, b + 4 * N + i] = dg
+            Mt[a, b + 5 * N + i] = dg
+        vx, vy = xf[i + 1, 0], xf[i + 1, 1]
+        dvx = (vx - xf[i, 0]) * its
+        lo[b + i] = vx_min - vx
+        up[b + N + i] = vx_max - vx
+        up[b + 2 * N + i] = ratio * vx - vy
+        lo[b + 3 * N + i] = -(vy + ratio * vx)
+        lo[b + 4 * N + i] = acc_min - dvx
+        up[b + 5 * N + i] = acc_max - dvx
+    for j in range(r_delta, b):
+        lo[j] = -dmax - u0
+        up[j] = dmax - u0
+    # warm start in scaled units (the shifted previous plan when shift_warm)
+    for j in range(Nc):
+        jj = j + 1 if shift_warm else j
+        w0, w1 = (warm[jj, 0], warm[jj, 1]) if jj < Nc else (0.0, 0.0)
+        z0[2 * j] = w0 / dscale[2 * j]
+        z0[2 * j + 1] = w1 / dscale[2 * j + 1]
+    for j in range(nd, nz):
+        z0[j] = 0.0
+    Pflat = ws[o[7]:o[8]]
+    Mflat = ws[o[8]:o[9]]
+    for k in range(nP):
+        Px[k] = Pflat[P_idx[k]]
+    for k in range(nA):
+        Ax[k] = Mflat[A_idx[k]]
+
+
+@_jit
+def lpv_assemble(ws, wi, x0, u_prev, ref, prev_x, prev_u, prev_du, has_prev, heading):
+    """LPV model on the shifted previous prediction, then the QP (warm start: prev_du shifted)."""
+    _lpv_model(ws, wi, x0, u_prev, prev_x, prev_u, has_prev, heading)
+    _assemble(ws, wi, x0, u_prev, ref, prev_du, True)
+
+
+@_jit
+def lpv_model(ws, wi, x0, u_prev, prev_x, prev_u, has_prev, heading):
+    """Only the scheduling and the LPV model (for tests and diagnostics)."""
+    _lpv_model(ws, wi, x0, u_prev, prev_x, prev_u, has_prev, heading)
+
+
+@_jit
+def assemble(ws, wi, x0, u_prev, ref, warm):
+    """Condensing and QP assembly for the model already in the workspace (warm start: warm)."""
+    _assemble(ws, wi, x0, u_prev, ref, warm, False)
+
+
+@_jit
+def finish(ws, wi, z, u_prev, out):
+    """out = du (Nc, 2) | u_plan (Np, 2) | x_pred (Np + 1, 6) | |slack| (3), from z = (w, s).
+
+    Returns False when any of them is not finite (the caller then uses its fallback plan)."""
+    N, Nc, nz, m, nP, nA, r_delta, b = _dims(wi)
+    nd = 2 * Nc
+    o = float_offsets(N, Nc, nz, m, nP, nA)
+    xf = ws[o[5]:o[6]].reshape((N + 1, 6))
+    Gs = ws[o[6]:o[7]].reshape((N, 6, nd))
+    dscale = ws[o[17]:o[18]]
+    io = int_offsets(N, nP, nA)
+    hold = wi[io[2]:io[3]]
+    du = out[:nd]
+    u_plan = out[nd:nd + 2 * N]
+    x_pred = out[nd + 2 * N:nd + 2 * N + 6 * (N + 1)]
+    slack = out[nd + 2 * N + 6 * (N + 1):]
+    cum = np.empty(nd)
+    c0, c1 = u_prev[0], u_prev[1]
+    for j in range(Nc):
+        du[2 * j] = z[2 * j] * dscale[2 * j]
+        du[2 * j + 1] = z[2 * j + 1] * dscale[2 * j + 1]
+        c0 += du[2 * j]
+        c1 += du[2 * j + 1]
+        cum[2 * j] = c0
+        cum[2 * j + 1] = c1
+    for i in range(N):
+        u_plan[2 * i] = cum[2 * hold[i]]
+        u_plan[2 * i + 1] = cum[2 * hold[i] + 1]
+    for j in range(6):
+        x_pred[j] = xf[0, j]
+    for i in range(N):
+        nc = 2 * (hold[i] + 1)
+        for r in range(6):
+            s = xf[i + 1, r]
+            for a in range(nc):
+                s += Gs[i, r, a] * z[a]
+            x_pred[6 * (i + 1) + r] = s
+    for k in range(nz - nd):
+        slack[k] = abs(z[nd + k])
+    for k in range(out.shape[0]):
+        if not np.isfinite(out[k]):
+            return False
+    return True
+
+
+@_jit
+def _linearise_point(ws, wi, i, vx, vy, psi, r, d, a, xa, clamp_affine):
+    """Row i of (Ad, Bd, c): Ad = I + Ts df/dx, Bd = Ts df/du at (x, u) with Vx clamped to
+    vx_min, c = Ts (f - df/dx xa - df/du u) (xa: the state itself, clamped when clamp_affine).
+    Same expressions as prediction.jacobians and av_plant_sim.vehicle.rhs."""
+    N, Nc, nz, m, nP, nA, r_delta, b = _dims(wi)
+    o = float_offsets(N, Nc, nz, m, nP, nA)
+    A = ws[o[0]:o[1]].reshape((N, 6, 6))
+    B = ws[o[1]:o[2]].reshape((N, 6, 2))
+    cvec = ws[o[2]:o[3]].reshape((N, 6))
+    vp = ws[o[15]:o[16]]
+    ts, vx_min = ws[o[16] + 6], ws[o[16]]
+    m_, iz, cf, cr, lf, lr, mug = vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6]
+    vxl = vx if vx >= vx_min else vx_min
+    sd, cd = np.sin(d), np.cos(d)
+    ivx = 1.0 / vxl
+    fyf = cf * (d - (vy + lf * r) * ivx)
+    fyr = -cr * (vy - lr * r) * ivx
+    cp, sp = np.cos(psi), np.sin(psi)
+    f0 = a - mug - fyf * sd / m_ + r * vy
+    f1 = (fyr + fyf * cd) / m_ - r * vxl
+    f3 = (lf * fyf * cd - lr * fyr) / iz
+    f4 = vxl * cp - vy * sp
+    f5 = vxl * sp + vy * cp
+    dfyf_vx = cf * (vy + lf * r) * ivx * ivx
+    dfyf_vy = -cf * ivx
+    dfyf_r = -cf * lf * ivx
+    dfyr_vx = cr * (vy - lr * r) * ivx * ivx
+    dfyr_vy = -cr * ivx
+    dfyr_r = cr * lr * ivx
+    J = np.zeros((6, 6))
+    J[0, 0] = -sd / m_ * dfyf_vx
+    J[0, 1] = -sd / m_ * dfyf_vy + r
+    J[0, 3] = -sd / m_ * dfyf_r + vy
+    J[1, 0] = (dfyr_vx + cd * dfyf_vx) / m_ - r
+    J[1, 1] = (dfyr_vy + cd * dfyf_vy) / m_
+    J[1, 3] = (dfyr_r + cd * dfyf_r) / m_ - vxl
+    J[2, 3] = 1.0
+    J[3, 0] = (lf * cd * dfyf_vx - lr * dfyr_vx) / iz
+    J[3, 1] = (lf * cd * dfyf_vy - lr * dfyr_vy) / iz
+    J[3, 3] = (lf * cd * dfyf_r - lr * dfyr_r) / iz
+    J[4, 0] = cp
+    J[4, 1] = -sp
+    J[4, 2] = -vxl * sp - vy * cp
+    J[5, 0] = sp
+    J[5, 1] = cp
+    J[5, 2] = vxl * cp - vy * sp
+    dfd = cf * cd - fyf * sd
+    ju00 = -(cf * sd + fyf * cd) / m_
+    ju10 = dfd / m_
+    ju30 = lf * dfd / iz
+    f = (f0, f1, r, f3, f4, f5)
+    xa0 = xa[0] if (xa[0] >= vx_min or not clamp_affine) else vx_min
+    for k in range(6):
+        s = f[k]
+        for j in range(6):
+            xj = xa0 if j == 0 else xa[j]
+            s -= J[k, j] * xj
+            A[i, k, j] = (1.0 if j == k else 0.0) + ts * J[k, j]
+        B[i, k, 0] = 0.0
+        B[i, k, 1] = 0.0
+        cvec[i, k] = s
+    B[i, 0, 0] = ts * ju00
+    B[i, 0, 1] = ts
+    B[i, 1, 0] = ts * ju10
+    B[i, 3, 0] = ts * ju30
+    cvec[i, 0] -= ju00 * d + a
+    cvec[i, 1] -= ju10 * d
+    cvec[i, 3] -= ju30 * d
+    for k in range(6):
+        cvec[i, k] *= ts
+
+
+@_jit
+def ltv_model(ws, wi, x0, u_prev):
+    """``ltv``: one linearisation at the current state and last input, for the whole horizon."""
+    N = wi[0]
+    _linearise_point(ws, wi, 0, x0[0], x0[1], x0[2], x0[3], u_prev[0], u_prev[1], x0, True)
+    o = float_offsets(N, wi[1], wi[2], wi[3], wi[4], wi[5])
+    for i in range(1, N):
+        for k in range(36):
+            ws[o[0] + 36 * i + k] = ws[o[0] + k]
+        for k in range(12):
+            ws[o[1] + 12 * i + k] = ws[o[1] + k]
+        for k in range(6):
+            ws[o[2] + 6 * i + k] = ws[o[2] + k]
+
+
+@_jit
+def rollout(ws, wi, x0, u_plan, xs, linearise):
+    """``nmpc``: the Euler rollout xs (Np + 1, 6) of the controller model under u_plan (Vx
+    clamped to vx_min inside f) and, when ``linearise``, (Ad, Bd, c) linearised along it with
+    c_i = x_{i+1} - Ad x_i - Bd u_i, i.e. the affine term on the unclamped states."""
+    N, Nc, nz, m, nP, nA, r_delta, b = _dims(wi)
+    o = float_offsets(N, Nc, nz, m, nP, nA)
+    vp = ws[o[15]:o[16]]
+    ts, vx_min = ws[o[16] + 6], ws[o[16]]
+    m_, iz, cf, cr, lf, lr, mug = vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6]
+    for j in range(6):
+        xs[0, j] = x0[j]
+    for i in range(N):
+        vx, vy, psi, r = xs[i, 0], xs[i, 1], xs[i, 2], xs[i, 3]
+        d, a = u_plan[i, 0], u_plan[i, 1]
+        if linearise:
+            _linearise_point(ws, wi, i, vx, vy, psi, r, d, a, xs[i], False)
+        vxe = vx if vx >= vx_min else vx_min
+        sd, cd = np.sin(d), np.cos(d)
+        fyf = cf * (d - (vy + lf * r) / vxe)
+        fyr = -cr * (vy - lr * r) / vxe
+        cp, sp = np.cos(psi), np.sin(psi)
+        xs[i + 1, 0] = vx + ts * (a - mug - fyf * sd / m_ + r * vy)
+        xs[i + 1, 1] = vy + ts * ((fyr + fyf * cd) / m_ - r * vxe)
+        xs[i + 1, 2] = psi + ts * r
+        xs[i + 1, 3] = r + ts * ((lf * fyf * cd - lr * fyr) / iz)
+        xs[i + 1, 4] = xs[i, 4] + ts * (vxe * cp - vy * sp)
+        xs[i + 1, 5] = xs[i, 5] + ts * (vxe * sp + vy * cp)

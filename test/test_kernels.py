@@ -1,0 +1,151 @@
+"""The compiled kernels (numba) against the numpy reference implementation of the same step."""
+import dataclasses
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from lpv_mpc_av.params import CONTROLLERS, thesis_preset
+from lpv_mpc_av.sim import simulate
+from lpv_mpc_controller import kernels
+from lpv_mpc_controller.core import ControllerCore
+from lpv_mpc_controller.mpc import MPC
+from reference_publisher.references import make_reference
+from reference_publisher.sampling import sample_waypoints
+
+needs_numba = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba not installed")
+QP_DATA = ("q", "l", "u", "Px", "Ax", "_z0", "xf", "Gs")
+
+
+def states_along(scenario, formulation, n=12, seed=0):
+    """(state, u_prev, ref, prev plan) at n points of a closed-loop run, perturbed."""
+    cfg = thesis_preset(scenario, formulation)
+    core = ControllerCore(cfg)
+    wp = sample_waypoints(make_reference(scenario), 0, 4000, cfg.mpc.ts_ns)
+    rng = np.random.default_rng(seed)
+    x = make_reference(scenario).initial_state()
+    out = []
+    for k in range(60 * n):
+        cmd = core.compute(k * cfg.mpc.ts_ns, x, wp)
+        if k % 60 == 30:
+            m = core.mpc
+            xp = x + rng.normal(0.0, [0.3, 0.1, 0.05, 0.02, 0.3, 0.3])
+            out.append((xp, core.u_prev.copy(), cmd.ref, m.prev_x_pred, m.prev_u_plan, m.prev_du))
+        x = cmd.result.x_pred[1]
+    return cfg, out
+
+
+def load(mpc, prev):
+    mpc.prev_x_pred, mpc.prev_u_plan, mpc.prev_du = (None if a is None else a.copy() for a in prev)
+
+
+@needs_numba
+@pytest.mark.parametrize("formulation", CONTROLLERS)
+@pytest.mark.parametrize("scenario", ["parabola", "u_shape"])
+def test_compiled_qp_data_equals_numpy_reference(scenario, formulation):
+    """Same model, condensed QP (Hessian, gradient, rows, bounds, warm start) and plan."""
+    cfg, points = states_along(scenario, formulation)
+    if formulation == "nmpc":  # one QP per step: later ones depend on OSQP's rounding
+        cfg = cfg.replace(mpc=dataclasses.replace(cfg.mpc, nmpc_max_iter=1))
+    fast, ref_impl = MPC(cfg, compiled=True), MPC(cfg, compiled=False)
+    if formulation == "lti":
+        for m in (fast, ref_impl):
+            m.set_operating_point([15.0, 0, 0, 0, 0, 0], [0.0, 0.2])
+    for x, u_prev, ref, *prev in points:
+        for m in (fast, ref_impl):
+            load(m, prev)
+            m.step(x, u_prev, ref)
+        for name in QP_DATA:
+            a, b = getattr(fast, name), getattr(ref_impl, name)
+            scale = max(1.0, float(np.max(np.abs(b[np.abs(b) < 1e29]))))
+            assert np.allclose(a, b, rtol=0, atol=1e-9 * scale), (name, float(np.max(np.abs(a - b))))
+        for name in ("A", "B", "cvec"):
+            assert np.allclose(getattr(fast, name), getattr(ref_impl, name), rtol=0, atol=1e-12), name
+
+
+@needs_numba
+def test_compiled_plan_from_one_solution_equals_numpy():
+    """finish(): increments, inputs, predictions and slacks from the same QP solution."""
+    cfg, points = states_along("u_shape", "lpv", n=3)
+    fast, ref_impl = MPC(cfg, compiled=True), MPC(cfg, compiled=False)
+    x, u_prev, ref, *prev = points[-1]
+    load(fast, prev)
+    r = fast.step(x, u_prev, ref)
+    z = fast.solver._solver.solution.x
+    ref_impl.Gs[:], ref_impl.xf[:] = fast.Gs, fast.xf
+    info = fast.solver._solver.info
+    r2 = ref_impl._finish(z, info, np.asarray(u_prev, float), 0.0, 0, 0.0, 0.0, 1)
+    for name in ("du_plan", "u_plan", "x_pred", "slack", "u"):
+        assert np.allclose(getattr(r, name), getattr(r2, name), rtol=0, atol=1e-12), name
+
+
+@needs_numba
+def test_dense_branch_when_the_model_breaks_the_sparsity_pattern():
+    """A model with entries outside the bicycle pattern is multiplied in full, not truncated."""
+    cfg = thesis_preset("u_shape", "ltv")
+    rng = np.random.default_rng(5)
+    fast, ref_impl = MPC(cfg, compiled=True), MPC(cfg, compiled=False)
+    Ad = np.eye(6) + 0.05 * rng.normal(size=(6, 6))  # dense: every entry non-zero
+    Bd = 0.05 * rng.normal(size=(6, 2))
+    c = 0.01 * rng.normal(size=6)
+    x0 = np.array([15.0, 0.1, 0.2, 0.01, 3.0, -2.0])
+    ref = np.tile(x0, (cfg.mpc.horizon, 1))
+    warm = 0.5 * rng.normal(size=(cfg.mpc.control_horizon, 2)) * [cfg.constraints.ddelta_max, cfg.constraints.daccel_max]
+    for m in (fast, ref_impl):
+        m.A[:], m.B[:], m.cvec[:] = Ad, Bd, c
+        if m.compiled:
+            kernels.assemble(m.ws.f, m.ws.i, x0, np.array([0.01, 0.2]), ref, warm)
+        else:
+            m._assemble_numpy(x0, np.array([0.01, 0.2]), ref, warm)
+    for name in QP_DATA:
+        a, b = getattr(fast, name), getattr(ref_impl, name)
+        assert np.allclose(a, b, rtol=1e-10, atol=1e-10), name
+
+
+@needs_numba
+def test_compiled_and_numpy_closed_loops_agree():
+    """The whole closed loop: same tracking to well within the solver tolerance's effect."""
+    ref = make_reference("parabola")
+    cfg = thesis_preset("parabola", "lpv")
+    import lpv_mpc_controller.core as core_mod
+    a = simulate(ref, cfg, duration=20)
+    orig = core_mod.MPC
+    core_mod.MPC = lambda c: orig(c, compiled=False)
+    try:
+        b = simulate(ref, cfg, duration=20)
+    finally:
+        core_mod.MPC = orig
+    assert np.max(np.abs(a.states - b.states)) < 1e-3
+    assert abs(a.metrics["cross_track_max_m"] - b.metrics["cross_track_max_m"]) < 1e-4
+
+
+def test_numpy_path_is_selected_by_the_environment():
+    """LPV_MPC_KERNELS=numpy (or a missing numba) gives the numpy path, which runs a closed loop."""
+    code = ("from lpv_mpc_controller import kernels; from lpv_mpc_controller.mpc import MPC; "
+            "from lpv_mpc_av.params import thesis_preset; from lpv_mpc_av.sim import simulate; "
+            "from reference_publisher.references import make_reference; "
+            "m = MPC(thesis_preset('ramp', 'lpv')); "
+            "r = simulate(make_reference('ramp'), thesis_preset('ramp', 'lpv'), duration=2.0); "
+            "print(kernels.AVAILABLE, m.compiled, r.qp_failures, r.metrics['cross_track_max_m'] < 1e-3)")
+    env = dict(os.environ, LPV_MPC_KERNELS="numpy")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["False", "False", "0", "True"]
+    bad = subprocess.run([sys.executable, "-c", code.replace("thesis_preset('ramp', 'lpv'))", "thesis_preset('ramp', 'lpv'), compiled=True)", 1)],
+                         env=env, capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "numba is not available" in bad.stderr
+
+
+@needs_numba
+def test_compiled_rollout_equals_numpy_rollout():
+    """nmpc's nonlinear Euler rollout (Vx clamped inside f), including a plan that brakes below vx_min."""
+    cfg = thesis_preset("u_shape", "nmpc")
+    fast, ref_impl = MPC(cfg, compiled=True), MPC(cfg, compiled=False)
+    rng = np.random.default_rng(2)
+    u_plan = np.column_stack([rng.uniform(-0.3, 0.3, cfg.mpc.horizon), np.full(cfg.mpc.horizon, -4.0)])
+    x0 = np.array([1.5, 0.2, 0.3, 0.05, 10.0, -3.0])
+    a, b = fast._rollout(x0, u_plan), ref_impl._rollout(x0, u_plan)
+    assert a[-1, 0] < cfg.constraints.vx_min  # the clamp was exercised
+    assert np.allclose(a, b, rtol=0, atol=1e-12)
