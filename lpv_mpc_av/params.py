@@ -162,6 +162,7 @@ MPC_RANGES = {
     "eps_abs": (1e-10, 1e-1, "OSQP absolute tolerance"),
     "eps_rel": (1e-10, 1e-1, "OSQP relative tolerance"),
     "max_iter": (10, 1_000_000, "OSQP iteration cap"),
+    "osqp_check_termination": (1, 1000, "OSQP checks convergence every this many iterations"),
     "nmpc_tol": (1e-12, 1.0, "NMPC convergence tolerance on the input plan [rad, m/s^2]"),
     "nmpc_max_iter": (1, 100, "NMPC re-linearisation cap per step"),
     "terminal_weight": (0.0, 1e4, "multiplier of Q on the last predicted state"),
@@ -179,13 +180,15 @@ class MPCSettings:
     eps_abs: float = 1e-5
     eps_rel: float = 1e-5
     max_iter: int = 4000
+    osqp_check_termination: int = 5  # OSQP's default is 25; 5 is faster here (README, Performance)
     nmpc_tol: float = 1e-4
     nmpc_max_iter: int = 10
     terminal_weight: float = 1.0
 
     def __post_init__(self):
         _check_ranges(self, MPC_RANGES)
-        for name in ("horizon", "control_horizon", "max_iter", "nmpc_max_iter", "osqp_scaling"):
+        for name in ("horizon", "control_horizon", "max_iter", "nmpc_max_iter", "osqp_scaling",
+                     "osqp_check_termination"):
             v = getattr(self, name)
             if int(v) != v:
                 raise ParameterError(f"{name} must be an integer, got {v!r}")
