@@ -62,8 +62,8 @@ def main():
             note = f" (stopped: {r.aborted.split(':')[0]})" if r.aborted else ""
             print(f"| {name}{note} | {h} | {len(st)} | {np.median(st):.3f} | {np.percentile(st, 99):.3f} | "
                   f"{np.median(so):.3f} | {np.median(up):.3f} | {np.median(st - so - up) * 1e3:.1f} | "
-                  f"{np.median(st) / np.median(so):.1f} | "
-                  f"{np.median(st) / np.median(so + up):.1f} | {np.mean(nqp):.2f} |", flush=True)
+                  f"{np.median(st) / np.median(so):.2f} | "
+                  f"{np.median(st) / np.median(so + up):.2f} | {np.mean(nqp):.2f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -49,11 +49,13 @@ def _jit(fn):
 # variables), m (QP rows), nP / nA (stored values of P / A).
 FLOAT_PARTS = ("A", "B", "cvec", "sched_x", "sched_u", "xf", "Gs", "P", "Mt",
                "q", "l", "u", "z0", "Px", "Ax", "vp", "lim", "dscale", "r2", "q2")
-INT_PARTS = ("dims", "ncols", "hold", "P_idx", "A_idx")
+INT_PARTS = ("dims", "ncols", "hold", "P_idx", "A_idx", "apos")
 N_DIMS = 8  # dims = (N, Nc, nz, m, nP, nA, first delta row, first soft row)
+F0 = N_DIMS                        # then the float parts' offsets,
+I0 = F0 + len(FLOAT_PARTS) + 1     # the int parts' offsets,
+N_HEAD = I0 + len(INT_PARTS) + 1   # all in the int workspace's header ("dims")
 
 
-@_jit
 def float_offsets(N, Nc, nz, m, nP, nA):
     nd = 2 * Nc
     sizes = (N * 36, N * 12, N * 6, N * 6, N * 2, (N + 1) * 6, N * 6 * nd, nz * nz, nz * m,
@@ -66,9 +68,8 @@ def float_offsets(N, Nc, nz, m, nP, nA):
     return off
 
 
-@_jit
-def int_offsets(N, nP, nA):
-    sizes = (N_DIMS, N, N, nP, nA)
+def int_offsets(N, Nc, nP, nA):
+    sizes = (N_HEAD, N, N, nP, nA, 6 * N * 2 * Nc)
     off = np.zeros(len(sizes) + 1, dtype=np.int64)
     k = 0
     for s in sizes:
@@ -87,7 +88,8 @@ class Workspace:
     """One float and one int buffer holding every persistent array of an MPC, with named views.
 
     ``ws.A`` is a (N, 6, 6) numpy view into ``ws.f``; writing into a view writes the buffer the
-    kernels read. ``vp`` = (m, Iz, Cf, Cr, lf, lr, mu g); ``lim`` = (vx_min, vx_max, Vy ratio,
+    kernels read (they find the parts through the offsets in the ``dims`` header, so a call
+    allocates nothing). ``apos[k, i, a]`` is the position in ``Ax`` of soft block k, step i, increment a. ``vp`` = (m, Iz, Cf, Cr, lf, lr, mu g); ``lim`` = (vx_min, vx_max, Vy ratio,
     accel_min, accel_max, delta_max, Ts); ``dims`` = (N, Nc, nz, m, nP, nA, first delta row,
     first soft row).
     """
@@ -97,11 +99,14 @@ class Workspace:
         self.f = np.zeros(int(off[-1]))
         for k, (name, shape) in enumerate(zip(FLOAT_PARTS, float_shapes(N, Nc, nz, m, nP, nA))):
             setattr(self, name, self.f[off[k]:off[k + 1]].reshape(shape))
-        ioff = np.asarray(int_offsets(N, nP, nA))
+        ioff = np.asarray(int_offsets(N, Nc, nP, nA))
         self.i = np.zeros(int(ioff[-1]), dtype=np.int64)
         for k, name in enumerate(INT_PARTS):
             setattr(self, name, self.i[ioff[k]:ioff[k + 1]])
-        self.dims[:] = (N, Nc, nz, m, nP, nA, r_delta, r_soft)
+        self.apos = self.apos.reshape(6, N, 2 * Nc)
+        self.dims[:N_DIMS] = (N, Nc, nz, m, nP, nA, r_delta, r_soft)
+        self.dims[F0:I0] = off
+        self.dims[I0:N_HEAD] = ioff
 
 
 @_jit
@@ -110,9 +115,19 @@ def _dims(wi):
 
 
 @_jit
+def _foff(wi):
+    return wi[F0:I0]
+
+
+@_jit
+def _ioff(wi):
+    return wi[I0:N_HEAD]
+
+
+@_jit
 def _lpv_model(ws, wi, x0, u_prev, prev_x, prev_u, has_prev, heading):
     N, Nc, nz, m, nP, nA, r_delta, b = _dims(wi)
-    o = float_offsets(N, Nc, nz, m, nP, nA)
+    o = _foff(wi)
     A = ws[o[0]:o[1]].reshape((N, 6, 6))
     B = ws[o[1]:o[2]].reshape((N, 6, 2))
     cvec = ws[o[2]:o[3]].reshape((N, 6))
@@ -187,14 +202,12 @@ def _off_pattern(Ai):
 def _assemble(ws, wi, x0, u_prev, ref, warm, shift_warm):
     N, Nc, nz, m, nP, nA, r_delta, b = _dims(wi)
     nd = 2 * Nc
-    o = float_offsets(N, Nc, nz, m, nP, nA)
+    o = _foff(wi)
     A = ws[o[0]:o[1]].reshape((N, 6, 6))
     B = ws[o[1]:o[2]].reshape((N, 6, 2))
     cvec = ws[o[2]:o[3]].reshape((N, 6))
     xf = ws[o[5]:o[6]].reshape((N + 1, 6))
     Gs = ws[o[6]:o[7]].reshape((N, 6, nd))
-    P = ws[o[7]:o[8]].reshape((nz, nz))
-    Mt = ws[o[8]:o[9]].reshape((nz, m))
     q = ws[o[9]:o[10]]
     lo = ws[o[10]:o[11]]
     up = ws[o[11]:o[12]]
@@ -205,10 +218,9 @@ def _assemble(ws, wi, x0, u_prev, ref, warm, shift_warm):
     dscale = ws[o[17]:o[18]]
     r2 = ws[o[18]:o[19]]
     q2 = ws[o[19]:o[20]].reshape((N, 6))
-    io = int_offsets(N, nP, nA)
+    io = _ioff(wi)
     ncols = wi[io[1]:io[2]]
-    P_idx = wi[io[3]:io[4]]
-    A_idx = wi[io[4]:io[5]]
+    apos = wi[io[5]:io[6]].reshape((6, N, nd))
     vx_min, vx_max, ratio, acc_min, acc_max, dmax, ts = lim[0], lim[1], lim[2], lim[3], lim[4], lim[5], lim[6]
     u0, u1 = u_prev[0], u_prev[1]
     for j in range(6):
@@ -247,28 +259,34 @@ def _assemble(ws, wi, x0, u_prev, ref, warm, shift_warm):
                 G[r, a] = 0.0
             for a in range(nc):
                 G[r, a] += Bi[r, a % 2] * dscale[a]
-    # Hessian 2 Gs'Q Gs + 2 R (lower triangle, gathered as OSQP's upper one) and gradient
+    # Hessian 2 Gs'Q Gs + 2 R and gradient, written straight into OSQP's values: the upper
+    # triangle in CSC, column a holding rows 0..a at a (a + 1) / 2 (the slack diagonal after it
+    # is constant); P[c, a] = P[a, c], so it is accumulated as the lower triangle's row a
+    for k in range(nd * (nd + 1) // 2):
+        Px[k] = 0.0
     for a in range(nd):
         q[a] = 0.0
-        for c in range(a + 1):
-            P[a, c] = 0.0
     for i in range(N):
         nc = ncols[i]
-        for r in range(6):
-            w = q2[i, r]
-            if w == 0.0:
-                continue
-            g = Gs[i, r]
-            e = w * (xf[i + 1, r] - ref[i, r])
-            for a in range(nc):
-                q[a] += g[a] * e
-                ga = w * g[a]
-                Pa = P[a]
-                for c in range(a + 1):
-                    Pa[c] += ga * g[c]
+        g0, g1, g2, g3, g4, g5 = Gs[i, 0], Gs[i, 1], Gs[i, 2], Gs[i, 3], Gs[i, 4], Gs[i, 5]
+        w0, w1, w2, w3, w4, w5 = q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3], q2[i, 4], q2[i, 5]
+        e0 = w0 * (xf[i + 1, 0] - ref[i, 0])
+        e1 = w1 * (xf[i + 1, 1] - ref[i, 1])
+        e2 = w2 * (xf[i + 1, 2] - ref[i, 2])
+        e3 = w3 * (xf[i + 1, 3] - ref[i, 3])
+        e4 = w4 * (xf[i + 1, 4] - ref[i, 4])
+        e5 = w5 * (xf[i + 1, 5] - ref[i, 5])
+        for a in range(nc):
+            q[a] += g0[a] * e0 + g1[a] * e1 + g2[a] * e2 + g3[a] * e3 + g4[a] * e4 + g5[a] * e5
+            h0, h1, h2 = w0 * g0[a], w1 * g1[a], w2 * g2[a]
+            h3, h4, h5 = w3 * g3[a], w4 * g4[a], w5 * g5[a]
+            base = a * (a + 1) // 2
+            for c in range(a + 1):  # one pass over the row for all six states of step i
+                Px[base + c] += h0 * g0[c] + h1 * g1[c] + h2 * g2[c] + h3 * g3[c] + h4 * g4[c] + h5 * g5[c]
     for a in range(nd):
-        P[a, a] += r2[a]
-    # soft rows, one block of N each: Vx lo | Vx hi | Vy hi | Vy lo | Vx' lo | Vx' hi
+        Px[a * (a + 1) // 2 + a] += r2[a]
+    # soft rows, one block of N each: Vx lo | Vx hi | Vy hi | Vy lo | Vx' lo | Vx' hi, written
+    # straight into OSQP's values (the box, steering and slack entries are constant)
     its = 1.0 / ts
     for i in range(N):
         nc = ncols[i]
@@ -276,16 +294,16 @@ def _assemble(ws, wi, x0, u_prev, ref, warm, shift_warm):
         for a in range(nc):
             gvx = Gs[i, 0, a]
             gvy = Gs[i, 1, a]
-            Mt[a, b + i] = gvx
-            Mt[a, b + N + i] = gvx
-            Mt[a, b + 2 * N + i] = gvy - ratio * gvx
-            Mt[a, b + 3 * N + i] = gvy + ratio * gvx
+            Ax[apos[0, i, a]] = gvx
+            Ax[apos[1, i, a]] = gvx
+            Ax[apos[2, i, a]] = gvy - ratio * gvx
+            Ax[apos[3, i, a]] = gvy + ratio * gvx
             dg = gvx
             if a < ncp:
                 dg -= Gs[i - 1, 0, a]
             dg *= its
-            Mt[a, b + 4 * N + i] = dg
-            Mt[a, b + 5 * N + i] = dg
+            Ax[apos[4, i, a]] = dg
+            Ax[apos[5, i, a]] = dg
         vx, vy = xf[i + 1, 0], xf[i + 1, 1]
         dvx = (vx - xf[i, 0]) * its
         lo[b + i] = vx_min - vx
@@ -305,12 +323,6 @@ def _assemble(ws, wi, x0, u_prev, ref, warm, shift_warm):
         z0[2 * j + 1] = w1 / dscale[2 * j + 1]
     for j in range(nd, nz):
         z0[j] = 0.0
-    Pflat = ws[o[7]:o[8]]
-    Mflat = ws[o[8]:o[9]]
-    for k in range(nP):
-        Px[k] = Pflat[P_idx[k]]
-    for k in range(nA):
-        Ax[k] = Mflat[A_idx[k]]
 
 
 @_jit
@@ -339,28 +351,26 @@ def finish(ws, wi, z, u_prev, out):
     Returns False when any of them is not finite (the caller then uses its fallback plan)."""
     N, Nc, nz, m, nP, nA, r_delta, b = _dims(wi)
     nd = 2 * Nc
-    o = float_offsets(N, Nc, nz, m, nP, nA)
+    o = _foff(wi)
     xf = ws[o[5]:o[6]].reshape((N + 1, 6))
     Gs = ws[o[6]:o[7]].reshape((N, 6, nd))
     dscale = ws[o[17]:o[18]]
-    io = int_offsets(N, nP, nA)
+    io = _ioff(wi)
     hold = wi[io[2]:io[3]]
     du = out[:nd]
     u_plan = out[nd:nd + 2 * N]
     x_pred = out[nd + 2 * N:nd + 2 * N + 6 * (N + 1)]
     slack = out[nd + 2 * N + 6 * (N + 1):]
-    cum = np.empty(nd)
-    c0, c1 = u_prev[0], u_prev[1]
     for j in range(Nc):
         du[2 * j] = z[2 * j] * dscale[2 * j]
         du[2 * j + 1] = z[2 * j + 1] * dscale[2 * j + 1]
-        c0 += du[2 * j]
-        c1 += du[2 * j + 1]
-        cum[2 * j] = c0
-        cum[2 * j + 1] = c1
-    for i in range(N):
-        u_plan[2 * i] = cum[2 * hold[i]]
-        u_plan[2 * i + 1] = cum[2 * hold[i] + 1]
+    c0, c1 = u_prev[0], u_prev[1]
+    for i in range(N):  # u_i = u_prev + sum of du_0..du_hold[i], hold[i] = min(i, Nc - 1)
+        if i == 0 or hold[i] != hold[i - 1]:
+            c0 += du[2 * hold[i]]
+            c1 += du[2 * hold[i] + 1]
+        u_plan[2 * i] = c0
+        u_plan[2 * i + 1] = c1
     for j in range(6):
         x_pred[j] = xf[0, j]
     for i in range(N):
@@ -384,7 +394,7 @@ def _linearise_point(ws, wi, i, vx, vy, psi, r, d, a, xa, clamp_affine):
     vx_min, c = Ts (f - df/dx xa - df/du u) (xa: the state itself, clamped when clamp_affine).
     Same expressions as prediction.jacobians and av_plant_sim.vehicle.rhs."""
     N, Nc, nz, m, nP, nA, r_delta, b = _dims(wi)
-    o = float_offsets(N, Nc, nz, m, nP, nA)
+    o = _foff(wi)
     A = ws[o[0]:o[1]].reshape((N, 6, 6))
     B = ws[o[1]:o[2]].reshape((N, 6, 2))
     cvec = ws[o[2]:o[3]].reshape((N, 6))
@@ -456,7 +466,7 @@ def ltv_model(ws, wi, x0, u_prev):
     """``ltv``: one linearisation at the current state and last input, for the whole horizon."""
     N = wi[0]
     _linearise_point(ws, wi, 0, x0[0], x0[1], x0[2], x0[3], u_prev[0], u_prev[1], x0, True)
-    o = float_offsets(N, wi[1], wi[2], wi[3], wi[4], wi[5])
+    o = _foff(wi)
     for i in range(1, N):
         for k in range(36):
             ws[o[0] + 36 * i + k] = ws[o[0] + k]
@@ -472,7 +482,7 @@ def rollout(ws, wi, x0, u_plan, xs, linearise):
     clamped to vx_min inside f) and, when ``linearise``, (Ad, Bd, c) linearised along it with
     c_i = x_{i+1} - Ad x_i - Bd u_i, i.e. the affine term on the unclamped states."""
     N, Nc, nz, m, nP, nA, r_delta, b = _dims(wi)
-    o = float_offsets(N, Nc, nz, m, nP, nA)
+    o = _foff(wi)
     vp = ws[o[15]:o[16]]
     ts, vx_min = ws[o[16] + 6], ws[o[16]]
     m_, iz, cf, cr, lf, lr, mug = vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6]

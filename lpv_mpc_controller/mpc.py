@@ -91,6 +91,9 @@ class _QP:
         ext = getattr(solver, "_solver", None)
         self.ext = ext if all(hasattr(ext, n) for n in ("update_data_vec", "update_data_mat", "warm_start",
                                                           "solve", "info", "solution")) else None
+        if self.ext is not None:  # the compiled solver's calls, bound once
+            self.update_vec, self.update_mat = ext.update_data_vec, ext.update_data_mat
+            self.warm_start, self.run = ext.warm_start, ext.solve
 
     def solve(self):
         """Send the current data and warm start, solve; returns (solution x or None, info)."""
@@ -102,10 +105,10 @@ class _QP:
             s.warm_start(x=x0)
             r = s.solve(raise_error=False)
             return r.x, r.info
-        ext.update_data_vec(q, l, u)
-        ext.update_data_mat(Px, None, Ax, None)
-        ext.warm_start(x0, None)
-        ext.solve()
+        self.update_vec(q, l, u)
+        self.update_mat(Px, None, Ax, None)
+        self.warm_start(x0, None)
+        self.run()
         return ext.solution.x, ext.info
 
 
@@ -136,8 +139,19 @@ class MPC:
         if self.formulation == "lti" and operating_point is not None:
             self.set_operating_point(*operating_point)
         self.reset()
+        self._bind_fast()
         if self.compiled:
             self._warm_up()
+
+    def _bind_fast(self):
+        """Choose the written-out step for compiled ``lpv`` / ``lpv-thesis`` on OSQP's compiled
+        solver (call again after changing ``_qp``'s calls; ``_qp.ext = None`` selects the
+        public API)."""
+        qp = self._qp
+        self._fast = None
+        if self.compiled and qp.ext is not None and self.formulation in ("lpv", "lpv-thesis"):
+            self._fast = (self.ws.f, self.ws.i, qp.update_vec, qp.update_mat, qp.warm_start, qp.run, qp.ext,
+                          qp.data, self.formulation == "lpv")
 
     def _warm_up(self):
         """Call each kernel of this formulation once on the workspace, so that loading (or, on a
@@ -221,6 +235,13 @@ class MPC:
         p_indptr = np.concatenate([[0], np.cumsum(pm.sum(axis=1))])
         p_indices = np.concatenate([np.flatnonzero(pm[j]) for j in range(nz)])
         P = sp.csc_matrix((self.P.ravel()[P_idx], p_indices, p_indptr), shape=(nz, nz))
+        # positions in Ax of the prediction-dependent entries (the compiled path writes them directly)
+        ws.apos[:] = -1
+        for k in range(6):
+            for i in range(N):
+                cols = np.arange(2 * self.k_active[i])
+                ws.apos[k, i, cols] = np.searchsorted(A_idx, cols * m + b + k * N + i)
+        self.Ax[:] = Mt.ravel()[A_idx]  # constant entries; the rest is written at every step
         self.l[:], self.u[:] = -INF, INF
         self.l[:nd], self.u[:nd] = -1.0, 1.0
         s = self.cfg.mpc
@@ -254,6 +275,8 @@ class MPC:
         self.rdiag2 = np.diag(self.r2)
         self.q2[:] = self.qbar2.reshape(N, 6)
         self.P[self._diag_s] = 2.0 * self.cfg.mpc.slack_weight  # constant slack block
+        nd = self.nd
+        self.Px[nd * (nd + 1) // 2:] = 2.0 * self.cfg.mpc.slack_weight  # its values, after the w block
         self.weights = weights
 
     def set_operating_point(self, x_op, u_op):
@@ -500,14 +523,8 @@ class MPC:
         u_prev = np.ascontiguousarray(u_prev, dtype=float)
         ref = np.ascontiguousarray(ref, dtype=float)
         f = self.formulation
-        if self.compiled and f in ("lpv", "lpv-thesis"):
-            # model, condensing and QP assembly in one compiled call (warm start: shifted prev_du)
-            has_prev = self.prev_x_pred is not None
-            px, pu = (self.prev_x_pred, self.prev_u_plan) if has_prev else self._no_prev
-            kernels.lpv_assemble(self.ws.f, self.ws.i, x0, u_prev, ref, px, pu, self.prev_du, has_prev,
-                                 f == "lpv")
-            z, info = self._qp.solve()
-            return self._finish(z, info, u_prev, t0, info.iter, info.solve_time, info.update_time, 1)
+        if self._fast is not None:
+            return self._step_fast(t0, x0, u_prev, ref)
         warm = self.shifted_warm_start()
         if f == "nmpc":
             return self._step_nmpc(x0, u_prev, ref, warm, t0)
@@ -522,6 +539,33 @@ class MPC:
         # lti: matrices fixed at set_operating_point()
         z, info = self._solve_qp(x0, u_prev, ref, warm)
         return self._finish(z, info, u_prev, t0, info.iter, info.solve_time, info.update_time, 1)
+
+    def _step_fast(self, t0, x0, u_prev, ref):
+        """``lpv`` / ``lpv-thesis`` with the compiled kernels and OSQP's compiled solver: one
+        kernel call for model, condensing and QP assembly (warm start: the shifted previous
+        plan), the solve, one kernel call for the plan. Same result as the general path; written
+        out because at about 45 us a step, each Python attribute lookup shows."""
+        wsf, wsi, update_vec, update_mat, warm_start, solve, ext, data, heading = self._fast
+        has_prev = self.prev_x_pred is not None
+        px, pu = (self.prev_x_pred, self.prev_u_plan) if has_prev else self._no_prev
+        kernels.lpv_assemble(wsf, wsi, x0, u_prev, ref, px, pu, self.prev_du, has_prev, heading)
+        q, l, u, Px, Ax, z0 = data
+        update_vec(q, l, u)
+        update_mat(Px, None, Ax, None)
+        warm_start(z0, None)
+        solve()
+        info = ext.info
+        if info.status_val not in _SOLVED:
+            return self._finish(None, info, u_prev, t0, info.iter, info.solve_time, info.update_time, 1)
+        out = np.empty(self._nout)
+        if not kernels.finish(wsf, wsi, ext.solution.x, u_prev, out):
+            return self._finish(None, info, u_prev, t0, info.iter, info.solve_time, info.update_time, 1)
+        nd, N = self.nd, self.N
+        self.prev_du = du = out[:nd].reshape(self.Nc, 2)
+        self.prev_u_plan = u_plan = out[nd:nd + 2 * N].reshape(N, 2)
+        self.prev_x_pred = x_pred = out[nd + 2 * N:-3].reshape(N + 1, 6)
+        return MPCResult(u_plan[0].copy(), du, u_plan, x_pred, info.status, True, info.iter, info.solve_time,
+                         time.perf_counter() - t0, 1, info.update_time, self.c, out[-3:])
 
     def _rollout(self, x0, u_plan):
         """Nonlinear Euler rollout of the controller model (what nmpc's horizon problem uses)."""

@@ -60,26 +60,30 @@ def test_closed_loop_is_deterministic():
 
 def test_osqp_is_set_up_once_and_only_updated(monkeypatch):
     from lpv_mpc_controller import mpc as mpc_mod
-    calls = {"setup": 0, "solve": 0, "sizes": set()}
-    real_setup, real_solve = osqp.OSQP.setup, mpc_mod._QP.solve
+    calls = {"setup": 0, "update": 0, "sizes": set()}
+    real_setup, real_init = osqp.OSQP.setup, mpc_mod._QP.__init__
 
     def setup(self, *a, **k):
         calls["setup"] += 1
         return real_setup(self, *a, **k)
 
-    def solve(self):
-        calls["solve"] += 1
-        q, l, u, Px, Ax, x0 = self.data
-        # values only, written in place into the same arrays: fixed sparsity
-        calls["sizes"].add((Px.size, Ax.size, q.size, l.size) + tuple(id(a) for a in self.data))
-        return real_solve(self)
+    def init(self, *a, **k):  # spy on the matrix update that both step paths call
+        real_init(self, *a, **k)
+        real_update = self.update_mat
+
+        def update_mat(Px, Pi, Ax, Ai):
+            calls["update"] += 1
+            # values only (no new sparsity), from the same arrays written in place
+            calls["sizes"].add((Px.size, Ax.size, Pi, Ai, id(Px), id(Ax)))
+            return real_update(Px, Pi, Ax, Ai)
+        self.update_mat = update_mat
 
     monkeypatch.setattr(osqp.OSQP, "setup", setup)
-    monkeypatch.setattr(mpc_mod._QP, "solve", solve)
+    monkeypatch.setattr(mpc_mod._QP, "__init__", init)
     for f in ("lpv", "nmpc"):
-        calls.update(setup=0, solve=0, sizes=set())
+        calls.update(setup=0, update=0, sizes=set())
         r = simulate(make_reference("ramp"), thesis_preset("ramp", f), duration=2.0)
-        assert calls["setup"] == 1 and calls["solve"] >= len(r.inputs) and len(calls["sizes"]) == 1
+        assert calls["setup"] == 1 and calls["update"] >= len(r.inputs) and len(calls["sizes"]) == 1
 
 
 def test_failed_qp_falls_back_to_shifted_plan_without_nan():
@@ -170,6 +174,7 @@ def test_public_osqp_api_path_gives_identical_plans():
     wp = sample_waypoints(ref, 0, 200, cfg.mpc.ts_ns)
     fast, slow = ControllerCore(cfg), ControllerCore(cfg)
     slow.mpc._qp.ext = None
+    slow.mpc._bind_fast()
     x = ref.initial_state()
     for k in range(20):
         a = fast.compute(k * cfg.mpc.ts_ns, x, wp)
