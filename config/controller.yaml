@@ -25,7 +25,7 @@ controller:
     eps_abs: 1.0e-05
     eps_rel: 1.0e-05
     max_iter: 4000
-    osqp_check_termination: 5  # OSQP's default is 25; 5 gives the lower step time (bench/step_latency.py)
+    osqp_check_termination: 8  # OSQP's default is 25; 8 measured fastest overall (bench/osqp_termination.py)
     nmpc_tol: 1.0e-04
     nmpc_max_iter: 10
     # the controller's own prediction model (may differ from the plant's)

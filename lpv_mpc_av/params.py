@@ -180,7 +180,7 @@ class MPCSettings:
     eps_abs: float = 1e-5
     eps_rel: float = 1e-5
     max_iter: int = 4000
-    osqp_check_termination: int = 5  # OSQP's default is 25; 5 is faster here (README, Performance)
+    osqp_check_termination: int = 8  # OSQP's default is 25; 8 measured fastest (bench/osqp_termination.py)
     nmpc_tol: float = 1e-4
     nmpc_max_iter: int = 10
     terminal_weight: float = 1.0
