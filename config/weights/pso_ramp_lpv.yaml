@@ -1,14 +1,14 @@
 # PSO-tuned weights: ramp, lpv (thesis preset, Np=10, Nc=10, Ts=0.05)
-# swarm 50, 30 generations, seed 0: fitness 2.24267e-12, 1100 evaluations in 225.7 s
+# swarm 50, 30 generations, seed 0: fitness 2.25596e-12, 1100 evaluations in 59.3 s
 controller:
   ros__parameters:
     q_diag:
     - 0.0
-    - 6.518794999186549
+    - 2.9610591549154153
+    - 5.585676830220175
     - 0.0
-    - 4.160273319983663
     - 0.0
-    - 59.801902969313495
+    - 40.5031799795125
     r_diag:
-    - 0.1232620898437009
-    - 10.0
+    - 1.0
+    - 9.978865302991071

@@ -1,5 +1,5 @@
 # PSO-tuned weights: u_shape, lpv (thesis preset, Np=10, Nc=10, Ts=0.05)
-# swarm 50, 30 generations, seed 0: fitness 12.1405, 1500 evaluations in 692.7 s
+# swarm 50, 30 generations, seed 0: fitness 12.1405, 1500 evaluations in 257.3 s
 controller:
   ros__parameters:
     q_diag:
