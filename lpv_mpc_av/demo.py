@@ -3,15 +3,19 @@
 Runs the U-shape through the three ROS 2 nodes in lock-step twice, with the LPV-MPC (``lpv``) and
 with the thesis's linear MPC (``lti``), thesis weights and horizon, recording each run to an MCAP
 bag; then writes the offline report of both bags: the metrics table and the thesis's Figure 5.15
-(both paths against the reference) with the rest of the chapter-5 figures.
+(both paths against the reference) with the rest of the chapter-5 figures. The output directory
+is the demo's own: running it again replaces the previous runs and report (a non-empty directory
+the demo did not write is refused).
 """
 from __future__ import annotations
 
 import pathlib
+import shutil
 import sys
 import time
 
 RUNS = (("lpv", "LPV-MPC"), ("lti", "Linear MPC"))
+MARKER = ".lpv-mpc-demo"  # marks a directory the demo owns: a re-run replaces its runs and report
 
 
 def configure_parser(p):
@@ -26,6 +30,16 @@ def run(args) -> int:
     from lpv_mpc_av.params import thesis_preset
     from lpv_mpc_av.ros_run import RunError, run_closed_loop
     out = pathlib.Path(args.out)
+    marker = out / MARKER
+    own = {c for c, _ in RUNS} | {"report", MARKER}
+    if out.is_dir() and not marker.exists() and not {p.name for p in out.iterdir()} <= own:
+        print(f"lpv-mpc demo: error: {out} exists, is not empty and was not written by lpv-mpc demo; "
+              f"nothing was changed: choose another --out", file=sys.stderr)
+        return 1
+    for sub in [c for c, _ in RUNS] + ["report"]:  # the previous demo's results (the demo's own files)
+        shutil.rmtree(out / sub, ignore_errors=True)
+    out.mkdir(parents=True, exist_ok=True)
+    marker.write_text("written by lpv-mpc demo; running the demo again replaces lpv/, lti/ and report/ here\n")
     bags = []
     t0 = time.perf_counter()
     for controller, label in RUNS:
