@@ -10,6 +10,7 @@ one clear line and exits with :data:`EXIT_CONFIG`.
 """
 from __future__ import annotations
 
+import gc
 import sys
 from dataclasses import dataclass
 
@@ -227,6 +228,11 @@ def node_main(node_name: str, doc: str, specs: list[Spec], factory, argv=None) -
             return EXIT_CONFIG
         executor = make_executor(context)
         executor.add_node(node)
+        # Start-up objects (rclpy, numpy, numba, the node itself) live as long as the process:
+        # move them out of the cyclic collector's sight, so that a full collection scans only
+        # what the loop allocates. Otherwise one takes about 30 ms, most of a 50 ms period.
+        gc.collect()
+        gc.freeze()
         while not stop.is_set() and getattr(node, "exit_code", None) is None and context.ok():
             executor.spin_once(timeout_sec=0.2)
         code = getattr(node, "exit_code", None)

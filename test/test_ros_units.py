@@ -130,3 +130,32 @@ def test_bad_override_is_a_config_error(make_node, override, reason):
     node = make_node(override)
     with pytest.raises(RP.ConfigError, match=reason):
         RP.declare(node, RP.controller_specs())
+
+
+def test_node_main_freezes_start_up_objects_before_spinning():
+    """A node's start-up objects are out of the cyclic collector's sight before the first spin
+    (a full collection over rclpy + numpy + numba took about 30 ms)."""
+    import gc
+    seen = {}
+
+    def factory(context, stop):
+        node = rclpy.create_node("freeze_probe", context=context)
+        garbage = [[] for _ in range(1000)]  # allocated at start-up, like the node's own state
+        node.keep = garbage
+
+        def tick():
+            seen["frozen"] = gc.get_freeze_count()
+            node.exit_code = 0
+        node.create_timer(0.01, tick)
+        return node
+
+    import signal
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}  # node_main installs its own
+    gc.unfreeze()
+    try:
+        assert RP.node_main("freeze_probe", "probe", [], factory, ["probe"]) == 0
+        assert seen["frozen"] > 1000  # at least the factory's own start-up objects
+    finally:
+        gc.unfreeze()
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
