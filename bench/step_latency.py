@@ -4,7 +4,9 @@ For each controller and horizon Np = Nc in (10, 20, 40), runs the U-shape closed
 weights, Ts 0.05 s) and prints the median and p99 of the whole controller step (model evaluation,
 condensing, OSQP update, solve) next to OSQP's own solve time and its update time (data update with
 KKT refactorisation) measured in the same run, and the median time spent outside OSQP (model,
-condensing, QP assembly, plan, Python calls). Targets (lpv, Np 10, 2-core machine): median
+condensing, QP assembly, plan, Python calls). "step / solve" is the ratio of the two medians;
+the per-step ratio pairs each step with its own solve, so a slow spell of the machine during
+part of the run, which slows both, does not move it. Targets (lpv, Np 10, 2-core machine): median
 <= 0.2 ms, p99 <= 0.5 ms, whole step <= 2.5x OSQP's solve time; nmpc median <= 1 ms.
 ``LPV_MPC_KERNELS=numpy`` measures the numpy reference path instead of the compiled kernels.
 Usage: python bench/step_latency.py [--duration 60] [--controllers lpv,nmpc] [--horizons 10,20,40]
@@ -34,8 +36,8 @@ def main():
           f"kernels: {'numba' if kernels.AVAILABLE else 'numpy'}")
     print("| controller | Np=Nc | steps | step median [ms] | step p99 [ms] | OSQP solve median [ms] | "
           "OSQP update median [ms] | outside OSQP median [us] | step / solve | step / (solve + update) | "
-          "QPs per step |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "per-step step / solve: median, p90 | QPs per step |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     ref = make_reference(args.scenario)
     for name in args.controllers.split(","):
         for h in map(int, args.horizons.split(",")):
@@ -63,7 +65,8 @@ def main():
             print(f"| {name}{note} | {h} | {len(st)} | {np.median(st):.3f} | {np.percentile(st, 99):.3f} | "
                   f"{np.median(so):.3f} | {np.median(up):.3f} | {np.median(st - so - up) * 1e3:.1f} | "
                   f"{np.median(st) / np.median(so):.2f} | "
-                  f"{np.median(st) / np.median(so + up):.2f} | {np.mean(nqp):.2f} |", flush=True)
+                  f"{np.median(st) / np.median(so + up):.2f} | {np.median(st / so):.2f}, "
+                  f"{np.percentile(st / so, 90):.2f} | {np.mean(nqp):.2f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -4,9 +4,10 @@ Written in numpy, one controller step costs about a hundred small array operatio
 that OSQP solves in tens of microseconds, so Python, not OSQP, dominated the step. These kernels
 do the same arithmetic in two compiled calls per QP:
 
-- :func:`lpv_assemble` (``lpv``, ``lpv-thesis``): scheduling on the shifted previous prediction,
-  the Euler-discretised LPV matrices Ad = I + Ts A(sched), Bd = Ts B(sched) (with the heading
-  columns and their affine term for ``lpv``), the shifted warm start, then :func:`assemble`'s work;
+- :func:`step_assemble` (``lpv``, ``lpv-thesis``, ``ltv``, ``lti``): the step's model (for the LPV
+  forms: scheduling on the shifted previous prediction, Ad = I + Ts A(sched), Bd = Ts B(sched),
+  with the heading columns and their affine term for ``lpv``), the shifted warm start, then
+  :func:`assemble`'s work;
 - :func:`assemble` (every formulation, model given): free response and sensitivity of the
   prediction to the scaled increments w = du / du_max, Hessian 2 G'QG + 2R, gradient, the
   prediction-dependent constraint rows and bounds, the warm start, and the gather into OSQP's
@@ -325,10 +326,19 @@ def _assemble(ws, wi, x0, u_prev, ref, warm, shift_warm):
         z0[j] = 0.0
 
 
+MODELS = {"lpv": 0, "lpv-thesis": 1, "ltv": 2, "lti": 3}  # step_assemble's model codes
+
+
 @_jit
-def lpv_assemble(ws, wi, x0, u_prev, ref, prev_x, prev_u, prev_du, has_prev, heading):
-    """LPV model on the shifted previous prediction, then the QP (warm start: prev_du shifted)."""
-    _lpv_model(ws, wi, x0, u_prev, prev_x, prev_u, has_prev, heading)
+def step_assemble(ws, wi, x0, u_prev, ref, prev_x, prev_u, prev_du, has_prev, model):
+    """One step's model and QP, warm-started from prev_du shifted. model: 0 ``lpv`` and 1
+    ``lpv-thesis`` (LPV form on the shifted previous prediction, with / without the heading
+    columns), 2 ``ltv`` (Jacobian at the state and last input), 3 ``lti`` (the model already in
+    the workspace)."""
+    if model <= 1:
+        _lpv_model(ws, wi, x0, u_prev, prev_x, prev_u, has_prev, model == 0)
+    elif model == 2:
+        ltv_model(ws, wi, x0, u_prev)
     _assemble(ws, wi, x0, u_prev, ref, prev_du, True)
 
 

@@ -144,14 +144,14 @@ class MPC:
             self._warm_up()
 
     def _bind_fast(self):
-        """Choose the written-out step for compiled ``lpv`` / ``lpv-thesis`` on OSQP's compiled
-        solver (call again after changing ``_qp``'s calls; ``_qp.ext = None`` selects the
+        """Choose the written-out step for compiled ``lpv``, ``lpv-thesis``, ``ltv`` and ``lti`` on
+        OSQP's compiled solver (call again after changing ``_qp``'s calls; ``_qp.ext = None`` selects the
         public API)."""
         qp = self._qp
         self._fast = None
-        if self.compiled and qp.ext is not None and self.formulation in ("lpv", "lpv-thesis"):
+        if self.compiled and qp.ext is not None and self.formulation in kernels.MODELS:
             self._fast = (self.ws.f, self.ws.i, qp.update_vec, qp.update_mat, qp.warm_start, qp.run, qp.ext,
-                          qp.data, self.formulation == "lpv")
+                          qp.data, kernels.MODELS[self.formulation])
 
     def _warm_up(self):
         """Call each kernel of this formulation once on the workspace, so that loading (or, on a
@@ -163,14 +163,13 @@ class MPC:
         x0[0] = max(self.c.vx_min, 1.0)
         u0, ref, du = np.zeros(2), np.zeros((N, 6)), np.zeros((Nc, 2))
         ws = self.ws
-        if self.formulation in ("lpv", "lpv-thesis"):
-            px, pu = self._no_prev
-            kernels.lpv_assemble(ws.f, ws.i, x0, u0, ref, px, pu, du, False, self.formulation == "lpv")
+        if self.formulation in kernels.MODELS:
+            if self.formulation != "lti":  # lti's model is set once, by set_operating_point
+                px, pu = self._no_prev
+                kernels.step_assemble(ws.f, ws.i, x0, u0, ref, px, pu, du, False,
+                                      kernels.MODELS[self.formulation])
         else:
-            if self.formulation == "ltv":
-                kernels.ltv_model(ws.f, ws.i, x0, u0)
-            elif self.formulation == "nmpc":
-                kernels.rollout(ws.f, ws.i, x0, np.zeros((N, 2)), np.empty((N + 1, 6)), True)
+            kernels.rollout(ws.f, ws.i, x0, np.zeros((N, 2)), np.empty((N + 1, 6)), True)
             kernels.assemble(ws.f, ws.i, x0, u0, ref, du)
         kernels.finish(ws.f, ws.i, np.zeros(self.nz), u0, np.empty(self._nout))
 
@@ -523,6 +522,8 @@ class MPC:
         u_prev = np.ascontiguousarray(u_prev, dtype=float)
         ref = np.ascontiguousarray(ref, dtype=float)
         f = self.formulation
+        if f == "lti" and self.operating_point is None:
+            raise RuntimeError("lti needs set_operating_point() before its first step")
         if self._fast is not None:
             return self._step_fast(t0, x0, u_prev, ref)
         warm = self.shifted_warm_start()
@@ -541,14 +542,14 @@ class MPC:
         return self._finish(z, info, u_prev, t0, info.iter, info.solve_time, info.update_time, 1)
 
     def _step_fast(self, t0, x0, u_prev, ref):
-        """``lpv`` / ``lpv-thesis`` with the compiled kernels and OSQP's compiled solver: one
-        kernel call for model, condensing and QP assembly (warm start: the shifted previous
-        plan), the solve, one kernel call for the plan. Same result as the general path; written
-        out because at about 45 us a step, each Python attribute lookup shows."""
-        wsf, wsi, update_vec, update_mat, warm_start, solve, ext, data, heading = self._fast
+        """``lpv``, ``lpv-thesis``, ``ltv``, ``lti`` with the compiled kernels and OSQP's compiled
+        solver: one kernel call for model, condensing and QP assembly (warm start: the shifted
+        previous plan), the solve, one kernel call for the plan. Same result as the general path;
+        written out because at about 45 us a step, each Python attribute lookup shows."""
+        wsf, wsi, update_vec, update_mat, warm_start, solve, ext, data, model = self._fast
         has_prev = self.prev_x_pred is not None
         px, pu = (self.prev_x_pred, self.prev_u_plan) if has_prev else self._no_prev
-        kernels.lpv_assemble(wsf, wsi, x0, u_prev, ref, px, pu, self.prev_du, has_prev, heading)
+        kernels.step_assemble(wsf, wsi, x0, u_prev, ref, px, pu, self.prev_du, has_prev, model)
         q, l, u, Px, Ax, z0 = data
         update_vec(q, l, u)
         update_mat(Px, None, Ax, None)
