@@ -51,6 +51,10 @@ def _jit(fn):
 FLOAT_PARTS = ("A", "B", "cvec", "sched_x", "sched_u", "xf", "Gs", "P", "Mt",
                "q", "l", "u", "z0", "Px", "Ax", "vp", "lim", "dscale", "r2", "q2")
 INT_PARTS = ("dims", "ncols", "hold", "P_idx", "A_idx", "apos")
+# the parts' indices, for the kernels: ws[o[F_A]:o[F_A + 1]] is A, flat
+(F_A, F_B, F_CVEC, F_SX, F_SU, F_XF, F_GS, F_P, F_MT, F_Q, F_L, F_U, F_Z0, F_PX, F_AX, F_VP, F_LIM,
+ F_DSCALE, F_R2, F_Q2) = range(len(FLOAT_PARTS))
+I_DIMS, I_NCOLS, I_HOLD, I_PIDX, I_AIDX, I_APOS = range(len(INT_PARTS))
 N_DIMS = 8  # dims = (N, Nc, nz, m, nP, nA, first delta row, first soft row)
 F0 = N_DIMS                        # then the float parts' offsets,
 I0 = F0 + len(FLOAT_PARTS) + 1     # the int parts' offsets,
@@ -90,7 +94,8 @@ class Workspace:
 
     ``ws.A`` is a (N, 6, 6) numpy view into ``ws.f``; writing into a view writes the buffer the
     kernels read (they find the parts through the offsets in the ``dims`` header, so a call
-    allocates nothing). ``apos[k, i, a]`` is the position in ``Ax`` of soft block k, step i, increment a. ``vp`` = (m, Iz, Cf, Cr, lf, lr, mu g); ``lim`` = (vx_min, vx_max, Vy ratio,
+    allocates nothing). ``apos[k, i, a]`` is the position in ``Ax`` of soft block k, step i,
+    increment a. ``vp`` = (m, Iz, Cf, Cr, lf, lr, mu g); ``lim`` = (vx_min, vx_max, Vy ratio,
     accel_min, accel_max, delta_max, Ts); ``dims`` = (N, Nc, nz, m, nP, nA, first delta row,
     first soft row).
     """
@@ -129,13 +134,13 @@ def _ioff(wi):
 def _lpv_model(ws, wi, x0, u_prev, prev_x, prev_u, has_prev, heading):
     N, Nc, nz, m, nP, nA, r_delta, b = _dims(wi)
     o = _foff(wi)
-    A = ws[o[0]:o[1]].reshape((N, 6, 6))
-    B = ws[o[1]:o[2]].reshape((N, 6, 2))
-    cvec = ws[o[2]:o[3]].reshape((N, 6))
-    sx = ws[o[3]:o[4]].reshape((N, 6))
-    su = ws[o[4]:o[5]].reshape((N, 2))
-    vp = ws[o[15]:o[16]]
-    ts, vx_min = ws[o[16] + 6], ws[o[16]]
+    A = ws[o[F_A]:o[F_A + 1]].reshape((N, 6, 6))
+    B = ws[o[F_B]:o[F_B + 1]].reshape((N, 6, 2))
+    cvec = ws[o[F_CVEC]:o[F_CVEC + 1]].reshape((N, 6))
+    sx = ws[o[F_SX]:o[F_SX + 1]].reshape((N, 6))
+    su = ws[o[F_SU]:o[F_SU + 1]].reshape((N, 2))
+    vp = ws[o[F_VP]:o[F_VP + 1]]
+    ts, vx_min = ws[o[F_LIM] + 6], ws[o[F_LIM]]
     m_, iz, cf, cr, lf, lr, mug = vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6]
     for i in range(N):
         # scheduling: the previous prediction shifted by one step; the first point is the state
@@ -204,24 +209,24 @@ def _assemble(ws, wi, x0, u_prev, ref, warm, shift_warm):
     N, Nc, nz, m, nP, nA, r_delta, b = _dims(wi)
     nd = 2 * Nc
     o = _foff(wi)
-    A = ws[o[0]:o[1]].reshape((N, 6, 6))
-    B = ws[o[1]:o[2]].reshape((N, 6, 2))
-    cvec = ws[o[2]:o[3]].reshape((N, 6))
-    xf = ws[o[5]:o[6]].reshape((N + 1, 6))
-    Gs = ws[o[6]:o[7]].reshape((N, 6, nd))
-    q = ws[o[9]:o[10]]
-    lo = ws[o[10]:o[11]]
-    up = ws[o[11]:o[12]]
-    z0 = ws[o[12]:o[13]]
-    Px = ws[o[13]:o[14]]
-    Ax = ws[o[14]:o[15]]
-    lim = ws[o[16]:o[17]]
-    dscale = ws[o[17]:o[18]]
-    r2 = ws[o[18]:o[19]]
-    q2 = ws[o[19]:o[20]].reshape((N, 6))
+    A = ws[o[F_A]:o[F_A + 1]].reshape((N, 6, 6))
+    B = ws[o[F_B]:o[F_B + 1]].reshape((N, 6, 2))
+    cvec = ws[o[F_CVEC]:o[F_CVEC + 1]].reshape((N, 6))
+    xf = ws[o[F_XF]:o[F_XF + 1]].reshape((N + 1, 6))
+    Gs = ws[o[F_GS]:o[F_GS + 1]].reshape((N, 6, nd))
+    q = ws[o[F_Q]:o[F_Q + 1]]
+    lo = ws[o[F_L]:o[F_L + 1]]
+    up = ws[o[F_U]:o[F_U + 1]]
+    z0 = ws[o[F_Z0]:o[F_Z0 + 1]]
+    Px = ws[o[F_PX]:o[F_PX + 1]]
+    Ax = ws[o[F_AX]:o[F_AX + 1]]
+    lim = ws[o[F_LIM]:o[F_LIM + 1]]
+    dscale = ws[o[F_DSCALE]:o[F_DSCALE + 1]]
+    r2 = ws[o[F_R2]:o[F_R2 + 1]]
+    q2 = ws[o[F_Q2]:o[F_Q2 + 1]].reshape((N, 6))
     io = _ioff(wi)
-    ncols = wi[io[1]:io[2]]
-    apos = wi[io[5]:io[6]].reshape((6, N, nd))
+    ncols = wi[io[I_NCOLS]:io[I_NCOLS + 1]]
+    apos = wi[io[I_APOS]:io[I_APOS + 1]].reshape((6, N, nd))
     vx_min, vx_max, ratio, acc_min, acc_max, dmax, ts = lim[0], lim[1], lim[2], lim[3], lim[4], lim[5], lim[6]
     u0, u1 = u_prev[0], u_prev[1]
     for j in range(6):
@@ -362,11 +367,11 @@ def finish(ws, wi, z, u_prev, out):
     N, Nc, nz, m, nP, nA, r_delta, b = _dims(wi)
     nd = 2 * Nc
     o = _foff(wi)
-    xf = ws[o[5]:o[6]].reshape((N + 1, 6))
-    Gs = ws[o[6]:o[7]].reshape((N, 6, nd))
-    dscale = ws[o[17]:o[18]]
+    xf = ws[o[F_XF]:o[F_XF + 1]].reshape((N + 1, 6))
+    Gs = ws[o[F_GS]:o[F_GS + 1]].reshape((N, 6, nd))
+    dscale = ws[o[F_DSCALE]:o[F_DSCALE + 1]]
     io = _ioff(wi)
-    hold = wi[io[2]:io[3]]
+    hold = wi[io[I_HOLD]:io[I_HOLD + 1]]
     du = out[:nd]
     u_plan = out[nd:nd + 2 * N]
     x_pred = out[nd + 2 * N:nd + 2 * N + 6 * (N + 1)]
@@ -405,11 +410,11 @@ def _linearise_point(ws, wi, i, vx, vy, psi, r, d, a, xa, clamp_affine):
     Same expressions as prediction.jacobians and av_plant_sim.vehicle.rhs."""
     N, Nc, nz, m, nP, nA, r_delta, b = _dims(wi)
     o = _foff(wi)
-    A = ws[o[0]:o[1]].reshape((N, 6, 6))
-    B = ws[o[1]:o[2]].reshape((N, 6, 2))
-    cvec = ws[o[2]:o[3]].reshape((N, 6))
-    vp = ws[o[15]:o[16]]
-    ts, vx_min = ws[o[16] + 6], ws[o[16]]
+    A = ws[o[F_A]:o[F_A + 1]].reshape((N, 6, 6))
+    B = ws[o[F_B]:o[F_B + 1]].reshape((N, 6, 2))
+    cvec = ws[o[F_CVEC]:o[F_CVEC + 1]].reshape((N, 6))
+    vp = ws[o[F_VP]:o[F_VP + 1]]
+    ts, vx_min = ws[o[F_LIM] + 6], ws[o[F_LIM]]
     m_, iz, cf, cr, lf, lr, mug = vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6]
     vxl = vx if vx >= vx_min else vx_min
     sd, cd = np.sin(d), np.cos(d)
@@ -479,11 +484,11 @@ def ltv_model(ws, wi, x0, u_prev):
     o = _foff(wi)
     for i in range(1, N):
         for k in range(36):
-            ws[o[0] + 36 * i + k] = ws[o[0] + k]
+            ws[o[F_A] + 36 * i + k] = ws[o[F_A] + k]
         for k in range(12):
-            ws[o[1] + 12 * i + k] = ws[o[1] + k]
+            ws[o[F_B] + 12 * i + k] = ws[o[F_B] + k]
         for k in range(6):
-            ws[o[2] + 6 * i + k] = ws[o[2] + k]
+            ws[o[F_CVEC] + 6 * i + k] = ws[o[F_CVEC] + k]
 
 
 @_jit
@@ -493,8 +498,8 @@ def rollout(ws, wi, x0, u_plan, xs, linearise):
     c_i = x_{i+1} - Ad x_i - Bd u_i, i.e. the affine term on the unclamped states."""
     N, Nc, nz, m, nP, nA, r_delta, b = _dims(wi)
     o = _foff(wi)
-    vp = ws[o[15]:o[16]]
-    ts, vx_min = ws[o[16] + 6], ws[o[16]]
+    vp = ws[o[F_VP]:o[F_VP + 1]]
+    ts, vx_min = ws[o[F_LIM] + 6], ws[o[F_LIM]]
     m_, iz, cf, cr, lf, lr, mug = vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6]
     for j in range(6):
         xs[0, j] = x0[j]

@@ -149,3 +149,25 @@ def test_compiled_rollout_equals_numpy_rollout():
     a, b = fast._rollout(x0, u_plan), ref_impl._rollout(x0, u_plan)
     assert a[-1, 0] < cfg.constraints.vx_min  # the clamp was exercised
     assert np.allclose(a, b, rtol=0, atol=1e-12)
+
+
+@needs_numba
+def test_weights_changed_at_run_time_reach_the_compiled_qp():
+    """set_weights (the node's `ros2 param set`) writes the workspace the kernels read."""
+    from lpv_mpc_av.params import Weights
+    cfg, points = states_along("parabola", "lpv", n=2)
+    fast, ref_impl = MPC(cfg, compiled=True), MPC(cfg, compiled=False)
+    w = Weights(q=(1.0, 2.0, 3.0, 0.5, 80.0, 20.0), r=(0.1, 5.0))
+    x, u_prev, ref, *prev = points[-1]
+    before = None
+    for m in (fast, ref_impl):
+        load(m, prev)
+        m.step(x, u_prev, ref)
+        before = fast.Px.copy() if m is fast else before
+        m.set_weights(w)
+        load(m, prev)
+        m.step(x, u_prev, ref)
+    assert not np.allclose(before, fast.Px)  # the new weights changed the Hessian
+    for name in ("Px", "q"):
+        b = getattr(ref_impl, name)
+        assert np.allclose(getattr(fast, name), b, rtol=0, atol=1e-9 * max(1.0, float(np.max(np.abs(b))))), name
