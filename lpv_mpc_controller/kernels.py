@@ -61,32 +61,21 @@ I0 = F0 + len(FLOAT_PARTS) + 1     # the int parts' offsets,
 N_HEAD = I0 + len(INT_PARTS) + 1   # all in the int workspace's header ("dims")
 
 
-def float_offsets(N, Nc, nz, m, nP, nA):
-    nd = 2 * Nc
-    sizes = (N * 36, N * 12, N * 6, N * 6, N * 2, (N + 1) * 6, N * 6 * nd, nz * nz, nz * m,
-             nz, m, m, nz, nP, nA, 7, 7, nd, nd, N * 6)
-    off = np.zeros(len(sizes) + 1, dtype=np.int64)
-    k = 0
-    for s in sizes:
-        off[k + 1] = off[k] + s
-        k += 1
-    return off
-
-
-def int_offsets(N, Nc, nP, nA):
-    sizes = (N_HEAD, N, N, nP, nA, 6 * N * 2 * Nc)
-    off = np.zeros(len(sizes) + 1, dtype=np.int64)
-    k = 0
-    for s in sizes:
-        off[k + 1] = off[k] + s
-        k += 1
-    return off
-
-
 def float_shapes(N, Nc, nz, m, nP, nA):
+    """Shapes of FLOAT_PARTS: N prediction steps, Nc control steps, nz QP variables, m QP rows,
+    nP / nA stored values of P / A."""
     nd = 2 * Nc
     return ((N, 6, 6), (N, 6, 2), (N, 6), (N, 6), (N, 2), (N + 1, 6), (N, 6, nd), (nz, nz), (nz, m),
             (nz,), (m,), (m,), (nz,), (nP,), (nA,), (7,), (7,), (nd,), (nd,), (N, 6))
+
+
+def int_shapes(N, Nc, nP, nA):
+    """Shapes of INT_PARTS."""
+    return ((N_HEAD,), (N,), (N,), (nP,), (nA,), (6, N, 2 * Nc))
+
+
+def _offsets(shapes):
+    return np.concatenate([[0], np.cumsum([int(np.prod(s)) for s in shapes])]).astype(np.int64)
 
 
 class Workspace:
@@ -97,22 +86,22 @@ class Workspace:
     allocates nothing). ``apos[k, i, a]`` is the position in ``Ax`` of soft block k, step i,
     increment a. ``vp`` = (m, Iz, Cf, Cr, lf, lr, mu g); ``lim`` = (vx_min, vx_max, Vy ratio,
     accel_min, accel_max, delta_max, Ts); ``dims`` = (N, Nc, nz, m, nP, nA, first delta row,
-    first soft row).
+    first soft row), then the offsets.
     """
 
     def __init__(self, N, Nc, nz, m, nP, nA, r_delta, r_soft):
-        off = np.asarray(float_offsets(N, Nc, nz, m, nP, nA))
-        self.f = np.zeros(int(off[-1]))
-        for k, (name, shape) in enumerate(zip(FLOAT_PARTS, float_shapes(N, Nc, nz, m, nP, nA))):
-            setattr(self, name, self.f[off[k]:off[k + 1]].reshape(shape))
-        ioff = np.asarray(int_offsets(N, Nc, nP, nA))
-        self.i = np.zeros(int(ioff[-1]), dtype=np.int64)
-        for k, name in enumerate(INT_PARTS):
-            setattr(self, name, self.i[ioff[k]:ioff[k + 1]])
-        self.apos = self.apos.reshape(6, N, 2 * Nc)
+        self.f, off = self._buffer(FLOAT_PARTS, float_shapes(N, Nc, nz, m, nP, nA), np.float64)
+        self.i, ioff = self._buffer(INT_PARTS, int_shapes(N, Nc, nP, nA), np.int64)
         self.dims[:N_DIMS] = (N, Nc, nz, m, nP, nA, r_delta, r_soft)
         self.dims[F0:I0] = off
         self.dims[I0:N_HEAD] = ioff
+
+    def _buffer(self, names, shapes, dtype):
+        off = _offsets(shapes)
+        buf = np.zeros(int(off[-1]), dtype=dtype)
+        for k, (name, shape) in enumerate(zip(names, shapes)):
+            setattr(self, name, buf[off[k]:off[k + 1]].reshape(shape))
+        return buf, off
 
 
 @_jit
@@ -433,7 +422,10 @@ def _linearise_point(ws, wi, i, vx, vy, psi, r, d, a, xa, clamp_affine):
     dfyr_vx = cr * (vy - lr * r) * ivx * ivx
     dfyr_vy = -cr * ivx
     dfyr_r = cr * lr * ivx
-    J = np.zeros((6, 6))
+    J = A[i]  # df/dx is built here, then turned into Ad = I + Ts df/dx below
+    for k in range(6):
+        for j in range(6):
+            J[k, j] = 0.0
     J[0, 0] = -sd / m_ * dfyf_vx
     J[0, 1] = -sd / m_ * dfyf_vy + r
     J[0, 3] = -sd / m_ * dfyf_r + vy
@@ -461,7 +453,7 @@ def _linearise_point(ws, wi, i, vx, vy, psi, r, d, a, xa, clamp_affine):
         for j in range(6):
             xj = xa0 if j == 0 else xa[j]
             s -= J[k, j] * xj
-            A[i, k, j] = (1.0 if j == k else 0.0) + ts * J[k, j]
+            J[k, j] = (1.0 if j == k else 0.0) + ts * J[k, j]
         B[i, k, 0] = 0.0
         B[i, k, 1] = 0.0
         cvec[i, k] = s

@@ -255,6 +255,7 @@ class MPC:
         self._nout = nd + 2 * N + 6 * (N + 1) + 3  # du | u_plan | x_pred | slack of one result
         self.G = np.zeros((N, 6, nd))    # numpy path: sensitivity of x_{i+1} to the increments du
         self._no_prev = (np.zeros((N + 1, 6)), np.zeros((N, 2)))
+        self._xs = np.empty((N + 1, 6))  # nmpc's rollout between re-linearisations
         self._S0 = np.zeros((6, nd))
         self._warm = np.zeros((Nc, 2))
         # per-step views used by _condense (the arrays are allocated once and updated in place)
@@ -468,43 +469,45 @@ class MPC:
 
     def _finish(self, z, info, u_prev, t0, iters, solve_s, update_s, n_qp):
         """The result of a step from the QP solution z (or the fallback plan when the QP failed)."""
-        N, Nc, nd = self.N, self.Nc, self.nd
-        ok = info.status_val in _SOLVED and z is not None
-        if ok:
-            out = np.empty(self._nout)
+        if info.status_val in _SOLVED and z is not None:
+            out = np.empty(self._nout)  # du | u_plan | x_pred | |slack|, the arrays of this result
             if self.compiled:
                 ok = kernels.finish(self.ws.f, self.ws.i, z, u_prev, out)
             else:
-                out[:nd] = z[:nd] * self.dscale
-                out[nd:nd + 2 * N] = (u_prev + np.cumsum(out[:nd].reshape(Nc, 2), axis=0)[self._hold]).ravel()
-                xp = out[nd + 2 * N:-3].reshape(N + 1, 6)
-                xp[:] = self.xf
-                xp[1:] += (self.Gs.reshape(6 * N, nd) @ z[:nd]).reshape(N, 6)
-                np.abs(z[nd:], out=out[-3:])
-                ok = math.isfinite(out.sum())
-        if ok:
-            du = out[:nd].reshape(Nc, 2)
-            u_plan = out[nd:nd + 2 * N].reshape(N, 2)
-            x_pred = out[nd + 2 * N:-3].reshape(N + 1, 6)
-            slack = out[-3:]
-            status = info.status
-        else:
-            self.qp_failures += 1
-            du = np.zeros((Nc, 2))
-            du[:-1] = self.prev_du[1:]
-            status = f"fallback: {info.status}"
-            slack = np.zeros(3)
-            u_plan = u_prev + np.cumsum(du, axis=0)[self._hold]
-            # the shifted plan must still respect the hard input limits
-            c = self.c
-            np.clip(u_plan[:, 0], -c.delta_max, c.delta_max, out=u_plan[:, 0])
-            x_pred = self.xf.copy()
-            x_pred[1:] += (self.Gs.reshape(6 * N, nd) @ (du.ravel() / self.dscale)).reshape(N, 6)
-        self.prev_du = du
-        self.prev_x_pred = x_pred
-        self.prev_u_plan = u_plan
-        return MPCResult(u_plan[0].copy(), du, u_plan, x_pred, status, ok, iters, solve_s,
-                         time.perf_counter() - t0, n_qp, update_s, self.c, slack)
+                ok = self._finish_numpy(z, u_prev, out)
+            if ok:
+                nd, N = self.nd, self.N
+                self.prev_du = du = out[:nd].reshape(self.Nc, 2)
+                self.prev_u_plan = u_plan = out[nd:nd + 2 * N].reshape(N, 2)
+                self.prev_x_pred = x_pred = out[nd + 2 * N:-3].reshape(N + 1, 6)
+                return MPCResult(u_plan[0].copy(), du, u_plan, x_pred, info.status, True, iters, solve_s,
+                                 time.perf_counter() - t0, n_qp, update_s, self.c, out[-3:])
+        return self._fallback(info, u_prev, t0, iters, solve_s, update_s, n_qp)
+
+    def _finish_numpy(self, z, u_prev, out) -> bool:
+        """Reference implementation of kernels.finish: the plan from z into out; False when not finite."""
+        N, Nc, nd = self.N, self.Nc, self.nd
+        out[:nd] = z[:nd] * self.dscale
+        out[nd:nd + 2 * N] = (u_prev + np.cumsum(out[:nd].reshape(Nc, 2), axis=0)[self._hold]).ravel()
+        xp = out[nd + 2 * N:-3].reshape(N + 1, 6)
+        xp[:] = self.xf
+        xp[1:] += (self.Gs.reshape(6 * N, nd) @ z[:nd]).reshape(N, 6)
+        np.abs(z[nd:], out=out[-3:])
+        return math.isfinite(out.sum())
+
+    def _fallback(self, info, u_prev, t0, iters, solve_s, update_s, n_qp):
+        """Documented fallback for a failed QP: the previous plan shifted by one step, clipped to
+        the hard input limits; counted in ``qp_failures``."""
+        N, nd, c = self.N, self.nd, self.c
+        self.qp_failures += 1
+        du = self.shifted_warm_start().copy()
+        u_plan = u_prev + np.cumsum(du, axis=0)[self._hold]
+        np.clip(u_plan[:, 0], -c.delta_max, c.delta_max, out=u_plan[:, 0])
+        x_pred = self.xf.copy()
+        x_pred[1:] += (self.Gs.reshape(6 * N, nd) @ (du.ravel() / self.dscale)).reshape(N, 6)
+        self.prev_du, self.prev_u_plan, self.prev_x_pred = du, u_plan, x_pred
+        return MPCResult(u_plan[0].copy(), du, u_plan, x_pred, f"fallback: {info.status}", False, iters, solve_s,
+                         time.perf_counter() - t0, n_qp, update_s, c, np.zeros(3))
 
     def shifted_warm_start(self):
         """The previous plan's increments shifted by one step (last one zero)."""
@@ -535,8 +538,6 @@ class MPC:
             self._lpv_model(x0, u_prev, heading=False)
         elif f == "ltv":
             self._ltv_model(x0, u_prev)
-        elif self.operating_point is None:
-            raise RuntimeError("lti needs set_operating_point() before its first step")
         # lti: matrices fixed at set_operating_point()
         z, info = self._solve_qp(x0, u_prev, ref, warm)
         return self._finish(z, info, u_prev, t0, info.iter, info.solve_time, info.update_time, 1)
@@ -544,8 +545,8 @@ class MPC:
     def _step_fast(self, t0, x0, u_prev, ref):
         """``lpv``, ``lpv-thesis``, ``ltv``, ``lti`` with the compiled kernels and OSQP's compiled
         solver: one kernel call for model, condensing and QP assembly (warm start: the shifted
-        previous plan), the solve, one kernel call for the plan. Same result as the general path;
-        written out because at about 45 us a step, each Python attribute lookup shows."""
+        previous plan), then the solve, and the plan from :meth:`_finish`. Same result as the
+        general path; written out because at about 45 us a step, each Python call shows."""
         wsf, wsi, update_vec, update_mat, warm_start, solve, ext, data, model = self._fast
         has_prev = self.prev_x_pred is not None
         px, pu = (self.prev_x_pred, self.prev_u_plan) if has_prev else self._no_prev
@@ -556,17 +557,7 @@ class MPC:
         warm_start(z0, None)
         solve()
         info = ext.info
-        if info.status_val not in _SOLVED:
-            return self._finish(None, info, u_prev, t0, info.iter, info.solve_time, info.update_time, 1)
-        out = np.empty(self._nout)
-        if not kernels.finish(wsf, wsi, ext.solution.x, u_prev, out):
-            return self._finish(None, info, u_prev, t0, info.iter, info.solve_time, info.update_time, 1)
-        nd, N = self.nd, self.N
-        self.prev_du = du = out[:nd].reshape(self.Nc, 2)
-        self.prev_u_plan = u_plan = out[nd:nd + 2 * N].reshape(N, 2)
-        self.prev_x_pred = x_pred = out[nd + 2 * N:-3].reshape(N + 1, 6)
-        return MPCResult(u_plan[0].copy(), du, u_plan, x_pred, info.status, True, info.iter, info.solve_time,
-                         time.perf_counter() - t0, 1, info.update_time, self.c, out[-3:])
+        return self._finish(ext.solution.x, info, u_prev, t0, info.iter, info.solve_time, info.update_time, 1)
 
     def _rollout(self, x0, u_plan):
         """Nonlinear Euler rollout of the controller model (what nmpc's horizon problem uses)."""
@@ -594,7 +585,7 @@ class MPC:
         z = info = None
         for _ in range(s.nmpc_max_iter):
             if self.compiled:
-                kernels.rollout(self.ws.f, self.ws.i, x0, u_plan, np.empty((self.N + 1, 6)), True)
+                kernels.rollout(self.ws.f, self.ws.i, x0, u_plan, self._xs, True)
             else:
                 xs = self._rollout(x0, u_plan)
                 Ad, Bd = self._linearise_along(xs[:-1], u_plan)
