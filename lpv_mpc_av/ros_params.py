@@ -231,7 +231,8 @@ def node_main(node_name: str, doc: str, specs: list[Spec], factory, argv=None) -
         # Start-up objects (rclpy, numpy, numba, the node itself) live as long as the process:
         # move them out of the cyclic collector's sight, so that a full collection scans only
         # what the loop allocates. Otherwise one takes about 30 ms, most of a 50 ms period.
-        gc.collect()
+        # No gc.collect() first: the node's subscriptions exist already, and messages arriving
+        # during a 30-100 ms collection before the first spin can overflow their queues.
         gc.freeze()
         while not stop.is_set() and getattr(node, "exit_code", None) is None and context.ok():
             executor.spin_once(timeout_sec=0.2)
