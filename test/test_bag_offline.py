@@ -23,6 +23,32 @@ from test_bag_support import ROOT, make_source_bag
 N = 600
 
 
+def rosbag2_decode(text: str) -> dict:
+    """What rosbag2's MCAP plugin (Jazzy, Kilted/Rolling) does with serialized_metadata:
+    YAML::convert<BagMetadata>::decode on the loaded node (rosbag2_storage/yaml.hpp), i.e. the
+    bare mapping with these keys and types; a missing key is yaml-cpp's `invalid node`."""
+    node = yaml.safe_load(text)
+    assert isinstance(node, dict), "not a mapping"
+    for key in ("version", "storage_identifier", "duration", "starting_time", "message_count",
+                "topics_with_message_count", "relative_file_paths", "compression_format",
+                "compression_mode", "files", "custom_data", "ros_distro"):
+        assert key in node, f'invalid node; first invalid key: "{key}"'
+    assert isinstance(node["version"], int) and node["version"] >= 8
+    assert isinstance(node["duration"]["nanoseconds"], int)
+    assert 0 <= node["starting_time"]["nanoseconds_since_epoch"] < 2**64
+    for t in node["topics_with_message_count"]:
+        tm = t["topic_metadata"]
+        assert {"name", "type", "serialization_format", "offered_qos_profiles",
+                "type_description_hash"} <= set(tm) and isinstance(t["message_count"], int)
+        assert isinstance(tm["offered_qos_profiles"], list if node["version"] >= 9 else str)
+    for f in node["files"]:
+        assert {"path", "starting_time", "duration", "message_count"} <= set(f)
+    cd = node["custom_data"]  # rosbag2's own convert: null or a map of string -> string
+    assert cd is None or (isinstance(cd, dict) and all(isinstance(v, str) for v in cd.values()))
+    assert isinstance(node["ros_distro"], str)
+    return node
+
+
 def _joint_state_cdr(names, positions):
     """JointState CDR from rosbags: rclpy's serialize_message (Kilted wheels) appends 8 stray
     bytes to JointState, which strict CDR readers reject; DDS payloads do not have them."""
@@ -131,8 +157,16 @@ def test_mcap_layout_profile_schemas_channels(bag):
         idx = list(summary.chunk_indexes)
         assert idx and all(c.compression == "zstd" for c in idx)
         assert summary.statistics.message_count == N + 301
-        meta = {m.name: m.metadata for m in r.iter_metadata()}
-        assert meta["rosbag2"]["ROS_DISTRO"] == "kilted"
+        records = [m for m in r.iter_metadata()]
+    # exactly what rosbag2's writer writes: a `rosbag2` record at open and one at close, each
+    # with the one key serialized_metadata = the bare BagMetadata mapping
+    assert [m.name for m in records] == ["rosbag2", "rosbag2"]
+    assert all(list(m.metadata) == ["serialized_metadata"] for m in records)
+    first, last = (rosbag2_decode(m.metadata["serialized_metadata"]) for m in records)
+    assert first["message_count"] == 0 and first["topics_with_message_count"] == []
+    assert first["starting_time"]["nanoseconds_since_epoch"] == 2**63 - 1
+    assert last["message_count"] == N + 301 and last["ros_distro"] == "kilted"
+    assert last == yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
 
 
 def test_three_readers_agree(bag):

@@ -82,6 +82,27 @@ def build(version: int, file_name: str, topics: list[TopicInfo], start_ns: int |
 
 
 def to_yaml(md: BagMetadata) -> str:
+    """metadata.yaml: the bag information under ``rosbag2_bagfile_information``."""
+    return yaml_dump({"rosbag2_bagfile_information": to_mapping(md)})
+
+
+def to_serialized(md: BagMetadata) -> str:
+    """The MCAP ``rosbag2`` metadata record's ``serialized_metadata``: the bare mapping, as
+    rosbag2's MCAP plugin writes it (``YAML::Dump(convert<BagMetadata>::encode(md))``) and
+    decodes it on reading (a wrapped mapping fails there: ``invalid node; first invalid key:
+    "version"``)."""
+    return yaml_dump(to_mapping(md))
+
+
+def initial(version: int, file_name: str, *, ros_distro: str = DEFAULT_DISTRO,
+            custom_data: dict | None = None) -> BagMetadata:
+    """What rosbag2's SequentialWriter stores when it opens a bag: no topics, no messages,
+    starting_time = the largest time point."""
+    return build(version, file_name, [], None, None, ros_distro=ros_distro,
+                 custom_data=custom_data)
+
+
+def to_mapping(md: BagMetadata) -> dict:
     v = md.version
 
     def qos(t: TopicInfo):
@@ -109,10 +130,10 @@ def to_yaml(md: BagMetadata) -> str:
                    "duration": {"nanoseconds": md.duration_ns},
                    "message_count": md.message_count}
                   for p in md.relative_file_paths],
-        "custom_data": md.custom_data or None,
+        "custom_data": {str(k): str(val) for k, val in md.custom_data.items()} if md.custom_data else None,
         "ros_distro": md.ros_distro,
     }
-    return yaml_dump({"rosbag2_bagfile_information": info})
+    return info
 
 
 def write(bag_dir, md: BagMetadata) -> pathlib.Path:
@@ -138,31 +159,58 @@ def read(bag_dir) -> BagMetadata:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise MetadataError(f"{path} is not valid YAML ({first}); run `lpv-mpc bag repair`") from None
     try:
-        info = doc["rosbag2_bagfile_information"]
-        version = int(info["version"])
-        topics = []
-        for item in info.get("topics_with_message_count") or []:
-            tm = item["topic_metadata"]
-            try:
-                profiles = parse_profiles(tm.get("offered_qos_profiles", ""))
-            except ValueError:
-                profiles = []
-            topics.append(TopicInfo(name=str(tm["name"]), type=str(tm["type"]),
-                                    offered_qos_profiles=profiles,
-                                    type_description_hash=str(tm.get("type_description_hash") or ""),
-                                    serialization_format=str(tm.get("serialization_format") or "cdr"),
-                                    message_count=int(item.get("message_count", 0))))
-        return BagMetadata(
-            version=version, topics=topics,
-            relative_file_paths=[str(p) for p in info["relative_file_paths"]],
-            starting_time_ns=int(info["starting_time"]["nanoseconds_since_epoch"]),
-            duration_ns=int(info["duration"]["nanoseconds"]),
-            message_count=int(info["message_count"]),
-            storage_identifier=str(info.get("storage_identifier", "")),
-            compression_format=str(info.get("compression_format") or ""),
-            compression_mode=str(info.get("compression_mode") or ""),
-            custom_data=info.get("custom_data") or None,
-            ros_distro=str(info.get("ros_distro") or ""))
+        return from_mapping(doc["rosbag2_bagfile_information"])
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise MetadataError(f"{path} is not rosbag2 metadata (bad or missing field {exc}); "
                             "run `lpv-mpc bag repair`") from None
+
+
+def from_serialized(text: str) -> BagMetadata:
+    """Parse an MCAP record's ``serialized_metadata`` (bare mapping; a wrapped one, as written
+    by earlier versions of this package, is accepted too). MetadataError if it is not one."""
+    try:
+        doc = yaml.safe_load(text)
+        if isinstance(doc, dict) and "rosbag2_bagfile_information" in doc:
+            doc = doc["rosbag2_bagfile_information"]
+        return from_mapping(doc)
+    except (yaml.YAMLError, KeyError, TypeError, ValueError, AttributeError) as exc:
+        first = (str(exc).splitlines() or [type(exc).__name__])[0]
+        raise MetadataError(f"serialized_metadata in the MCAP is not rosbag2 metadata ({first})") from None
+
+
+def from_mapping(info) -> BagMetadata:
+    """A BagMetadata from the parsed mapping (KeyError/TypeError/ValueError when malformed)."""
+    if not isinstance(info, dict):
+        raise TypeError("not a mapping")
+    version = int(info["version"])
+    topics = []
+    for item in info.get("topics_with_message_count") or []:
+        tm = item["topic_metadata"]
+        try:
+            profiles = parse_profiles(tm.get("offered_qos_profiles", ""))
+        except ValueError:
+            profiles = []
+        topics.append(TopicInfo(name=str(tm["name"]), type=str(tm["type"]),
+                                offered_qos_profiles=profiles,
+                                type_description_hash=str(tm.get("type_description_hash") or ""),
+                                serialization_format=str(tm.get("serialization_format") or "cdr"),
+                                message_count=int(item.get("message_count", 0))))
+    return BagMetadata(
+        version=version, topics=topics,
+        relative_file_paths=[str(p) for p in info["relative_file_paths"]],
+        starting_time_ns=int(info["starting_time"]["nanoseconds_since_epoch"]),
+        duration_ns=int(info["duration"]["nanoseconds"]),
+        message_count=int(info["message_count"]),
+        storage_identifier=str(info.get("storage_identifier", "")),
+        compression_format=str(info.get("compression_format") or ""),
+        compression_mode=str(info.get("compression_mode") or ""),
+        custom_data=_custom(info.get("custom_data")),
+        ros_distro=str(info.get("ros_distro") or ""))
+
+
+def _custom(data) -> dict | None:
+    if not data:
+        return None
+    if not isinstance(data, dict):
+        raise TypeError("custom_data is not a mapping")
+    return {str(k): "" if v is None else str(v) for k, v in data.items()}

@@ -35,18 +35,17 @@ CUSTOM_ABORTED_KEY = "lpv_mpc_av.aborted"
 def annotate_bag(bag_dir, *, scenario: str | None = None, controller_params: dict | None = None,
                  aborted: str | None = None) -> None:
     """Store the run's scenario, controller parameters and (if the plant stopped it early) why,
-    in metadata.yaml's custom_data."""
-    from . import metadata as md
-    meta = md.read(bag_dir)
-    custom = dict(meta.custom_data or {})
+    in the bag's custom_data: metadata.yaml and the MCAP's closing rosbag2 record (so that
+    ``bag repair`` and rosbag2 readers of the MCAP alone keep them)."""
+    from .tools import update_custom_data
+    custom = {}
     if scenario is not None:
         custom[CUSTOM_SCENARIO_KEY] = str(scenario)
     if controller_params is not None:
         custom[CUSTOM_PARAMS_KEY] = yaml.safe_dump(controller_params, sort_keys=False)
     if aborted:
         custom[CUSTOM_ABORTED_KEY] = str(aborted)
-    meta.custom_data = custom
-    md.write(bag_dir, meta)
+    update_custom_data(bag_dir, custom)
 
 
 def bag_controller_params(bag_dir) -> dict | None:

@@ -56,17 +56,18 @@ def topics_from_scan(scan: McapScan) -> list[md_mod.TopicInfo]:
     return topics
 
 
+def _distro(scan: McapScan, default: str) -> str:
+    stored = scan.bag_metadata()
+    if stored is not None and stored.ros_distro:
+        return stored.ros_distro
+    return scan.rosbag2_metadata().get("ROS_DISTRO", default)  # older writers' key
+
+
 def guess_version(scan: McapScan) -> int:
     """The metadata version a scanned file was written for (from its QoS spelling)."""
-    serialized = scan.rosbag2_metadata().get("serialized_metadata")
-    if serialized:
-        import yaml
-        try:
-            v = int(yaml.safe_load(serialized)["rosbag2_bagfile_information"]["version"])
-            if v in md_mod.SUPPORTED_VERSIONS:
-                return v
-        except Exception:  # noqa: BLE001 - any parse failure: fall back to the QoS spelling
-            pass
+    stored = scan.bag_metadata()
+    if stored is not None and stored.version in md_mod.SUPPORTED_VERSIONS:
+        return stored.version
     for ch in scan.channels.values():
         v = profiles_version(ch.metadata.get("offered_qos_profiles", ""))
         if v is not None:
@@ -140,7 +141,7 @@ def bag_info(bag_dir) -> BagInfo:
                        end_ns=md.end_time_ns if md.message_count else None,
                        topics=md.topics, chunks=scan.chunks, problem=problem)
     return BagInfo(path=bag_dir, mcap=mcap, size=scan.size, version=None, storage="mcap",
-                   ros_distro=scan.rosbag2_metadata().get("ROS_DISTRO", ""),
+                   ros_distro=_distro(scan, ""),
                    message_count=scan.message_count, start_ns=scan.start_ns, end_ns=scan.end_ns,
                    topics=topics_from_scan(scan), chunks=scan.chunks, from_metadata=False,
                    problem=problem)
@@ -283,11 +284,14 @@ class RepairReport:
 
 def repair_bag(bag_dir, *, version: int | None = None, rewrite: str = "auto",
                keep_original: bool = True) -> RepairReport:
-    """Rebuild metadata.yaml from the MCAP (readable up to a truncation point).
+    """Rebuild metadata.yaml from the MCAP: every message of every intact chunk, also after
+    damage in the middle of the file (the scan resynchronises) and after a SIGKILL.
 
     ``rewrite``: ``auto`` rewrites the MCAP when it has no footer/summary or had damage (so that
-    summary-based readers such as rosbags open it), ``always`` / ``never`` force the choice.
-    The damaged original is kept as ``<name>.mcap.orig`` unless ``keep_original`` is False.
+    summary-based readers such as rosbags and rosbag2 open it), ``always`` / ``never`` force
+    the choice. The damaged original is kept as ``<name>.mcap.orig`` unless ``keep_original``
+    is False. custom_data (scenario, controller parameters) is kept: from metadata.yaml when it
+    is readable, else from the MCAP's last rosbag2 metadata record.
     """
     if rewrite not in ("auto", "always", "never"):
         raise ValueError("rewrite must be auto, always or never")
@@ -296,22 +300,23 @@ def repair_bag(bag_dir, *, version: int | None = None, rewrite: str = "auto",
         raise BagNotFoundError(f"no bag directory at {bag_dir}")
     mcap = find_mcap(bag_dir)
     scan = scan_mcap(mcap, validate_crcs=True, strict=False)
-    if not scan.profile:
+    if not scan.profile and not scan.message_count:
         raise BagCorruptError(f"{mcap.name}: {scan.problem or 'no MCAP header'}; nothing to recover",
                               path=mcap)
     version = md_mod.check_version(version if version is not None else guess_version(scan))
-    distro = scan.rosbag2_metadata().get("ROS_DISTRO", md_mod.DEFAULT_DISTRO)
+    distro = _distro(scan, md_mod.DEFAULT_DISTRO)
+    custom = _custom_data(bag_dir, scan)
     do_rewrite = rewrite == "always" or (rewrite == "auto" and not scan.complete)
+    topics = topics_from_scan(scan)
+    md = md_mod.build(version, mcap.name, topics, scan.start_ns, scan.end_ns, ros_distro=distro,
+                      custom_data=custom)
     original = None
     if do_rewrite:
-        original = _rewrite_mcap(mcap, scan, keep_original=keep_original)
-        scan2 = scan_mcap(mcap, validate_crcs=True, strict=True)
-        topics = topics_from_scan(scan2)
-        start, end = scan2.start_ns, scan2.end_ns
-    else:
-        topics = topics_from_scan(scan)
-        start, end = scan.start_ns, scan.end_ns
-    md = md_mod.build(version, mcap.name, topics, start, end, ros_distro=distro)
+        original = _rewrite_mcap(mcap, scan, md, keep_original=keep_original)
+        check = scan_mcap(mcap, validate_crcs=True, strict=True)
+        if check.message_count != md.message_count:  # cannot happen: say so loudly if it does
+            raise BagCorruptError(f"{mcap.name}: the rewritten file holds {check.message_count} "
+                                  f"messages, not {md.message_count}", path=mcap)
     md_mod.write(bag_dir, md)
     return RepairReport(path=bag_dir, mcap=mcap, messages=md.message_count,
                         counts=md.counts(), version=version, rewrote_mcap=do_rewrite,
@@ -319,24 +324,56 @@ def repair_bag(bag_dir, *, version: int | None = None, rewrite: str = "auto",
                         original=original)
 
 
-def _rewrite_mcap(mcap: pathlib.Path, scan: McapScan, keep_original: bool) -> pathlib.Path | None:
-    """Copy every readable message into a fresh, finished MCAP (same schemas and channels)."""
+def _custom_data(bag_dir: pathlib.Path, scan: McapScan) -> dict | None:
+    try:
+        md = md_mod.read(bag_dir)
+        if md.custom_data:
+            return dict(md.custom_data)
+    except MetadataError:
+        pass
+    stored = scan.bag_metadata()
+    return dict(stored.custom_data) if stored is not None and stored.custom_data else None
+
+
+def update_custom_data(bag_dir, entries: dict) -> md_mod.BagMetadata:
+    """Add ``entries`` to the bag's custom_data, in metadata.yaml and in the MCAP (whose closing
+    rosbag2 record is rewritten, so the MCAP alone still carries them). The bag must be intact."""
+    bag_dir = pathlib.Path(bag_dir)
+    md = md_mod.read(bag_dir)
+    md.custom_data = {**(md.custom_data or {}), **{str(k): str(v) for k, v in entries.items()}}
+    mcap = find_mcap(bag_dir)
+    scan = scan_mcap(mcap, validate_crcs=True, strict=False)
+    if not scan.complete:
+        raise BagCorruptError(f"{mcap.name}: {scan.problem or 'incomplete'}; run "
+                              f"`lpv-mpc bag repair {bag_dir}` first", path=mcap)
+    _rewrite_mcap(mcap, scan, md, keep_original=False)
+    md_mod.write(bag_dir, md)
+    return md
+
+
+def _rewrite_mcap(mcap: pathlib.Path, scan: McapScan, md: md_mod.BagMetadata,
+                  keep_original: bool) -> pathlib.Path | None:
+    """Copy every readable message into a fresh, finished MCAP (same schemas, channels, log and
+    publish times), with rosbag2's opening and closing metadata records (``md``)."""
     from mcap.writer import CompressionType, Writer
+
+    from .writer import DEFAULT_CHUNK_SIZE, METADATA_NAME, SERIALIZED_KEY
 
     tmp = mcap.with_name(mcap.name + ".tmp")
     ids: dict[int, int] = {}
     schema_ids: dict[int, int] = {}
     with open(tmp, "wb") as out:
-        w = Writer(out, compression=CompressionType.ZSTD, enable_crcs=True, enable_data_crcs=True)
+        w = Writer(out, chunk_size=DEFAULT_CHUNK_SIZE, compression=CompressionType.ZSTD,
+                   enable_crcs=True, enable_data_crcs=True)
         w.start(profile=scan.profile or "ros2", library=scan.library or "lpv_mpc_av-bag repair")
-        rosbag2 = {k: v for k, v in scan.rosbag2_metadata().items() if k == "ROS_DISTRO"}
-        if rosbag2:
-            w.add_metadata("rosbag2", rosbag2)
+        first = md_mod.initial(md.version, md.relative_file_paths[0], ros_distro=md.ros_distro,
+                               custom_data=md.custom_data)
+        w.add_metadata(METADATA_NAME, {SERIALIZED_KEY: md_mod.to_serialized(first)})
 
         def channel_id(ch):
             if ch.id not in ids:
                 sid = 0
-                if ch.schema_id:
+                if ch.schema_id and ch.schema_id in scan.schemas:
                     if ch.schema_id not in schema_ids:
                         s = scan.schemas[ch.schema_id]
                         schema_ids[ch.schema_id] = w.register_schema(s.name, s.encoding, s.data)
@@ -349,6 +386,7 @@ def _rewrite_mcap(mcap: pathlib.Path, scan: McapScan, keep_original: bool) -> pa
         scan_mcap(mcap, validate_crcs=True, strict=False,
                   on_message=lambda ch, m: w.add_message(channel_id(ch), m.log_time, m.data,
                                                          m.publish_time, m.sequence))
+        w.add_metadata(METADATA_NAME, {SERIALIZED_KEY: md_mod.to_serialized(md)})
         w.finish()
         out.flush()
         os.fsync(out.fileno())

@@ -1,8 +1,12 @@
 """Write a rosbag2 bag directory: one MCAP file (profile ros2, zstd chunks) + metadata.yaml.
 
-Messages are stored as the CDR bytes received, with ``log_time = publish_time`` (ns).
-Chunks are closed by size and by age (``flush_interval_s``) and flushed to the OS, so that
-after a SIGKILL every completed chunk is still readable (``lpv-mpc bag repair`` then restores
+Messages are stored as the CDR bytes received, with ``log_time`` (receive time on the recorder's
+clock, ns) and ``publish_time`` (the publisher's send time when known, else the log time), as
+rosbag2 does. The file carries rosbag2's ``rosbag2`` metadata records: one when the bag is opened
+and one at close, each ``{serialized_metadata: <bare BagMetadata mapping>}`` exactly as rosbag2's
+MCAP plugin writes them (custom_data included, so the MCAP alone is a complete bag).
+Chunks are closed by size and by age (``flush_interval_s``, the chunk duration, default 0.25 s)
+and flushed to the OS, so that after a SIGKILL every completed chunk is still readable (``lpv-mpc bag repair`` then restores
 metadata.yaml and the MCAP summary). :meth:`BagWriter.close` always finishes the file; use the
 writer as a context manager or call close() in a ``finally``: unlike rosbags' Writer an
 exception does not throw the recording away.
@@ -26,7 +30,9 @@ PROFILE = "ros2"
 SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
 DEFAULT_CHUNK_SIZE = 256 * 1024
-DEFAULT_FLUSH_INTERVAL_S = 1.0
+METADATA_NAME = "rosbag2"                # rosbag2's MCAP metadata record ...
+SERIALIZED_KEY = "serialized_metadata"   # ... and its only key
+DEFAULT_FLUSH_INTERVAL_S = 0.25  # chunk duration: bounds what a SIGKILL loses
 
 
 def _library() -> str:
@@ -82,7 +88,8 @@ class BagWriter:
                             compression=CompressionType.ZSTD, enable_crcs=True,
                             enable_data_crcs=True)
         self._mcap.start(profile=PROFILE, library=_library())
-        self._mcap.add_metadata("rosbag2", {"ROS_DISTRO": ros_distro})
+        self._mcap.add_metadata(METADATA_NAME, {SERIALIZED_KEY: md_mod.to_serialized(md_mod.initial(
+            self.version, self.file_name, ros_distro=ros_distro, custom_data=self.custom_data))})
         self._schemas: dict[str, int] = {}
         self._topics: dict[str, _Topic] = {}
         self._start: int | None = None
@@ -138,16 +145,24 @@ class BagWriter:
         return {k: v.info.message_count for k, v in self._topics.items()}
 
     # --- messages ------------------------------------------------------------------------
-    def write(self, topic: str, log_time_ns: int, data) -> None:
-        """Append one serialized message (bytes as received) stamped ``log_time_ns``."""
+    def set_custom_data(self, key: str, value: str) -> None:
+        """A custom_data entry (stored in metadata.yaml and the MCAP's closing record)."""
+        with self._lock:
+            self._check_open()
+            self.custom_data[str(key)] = str(value)
+
+    def write(self, topic: str, log_time_ns: int, data, publish_time_ns: int | None = None) -> None:
+        """Append one serialized message (bytes as received) stamped ``log_time_ns``;
+        ``publish_time_ns``: the publisher's send time (default: the log time)."""
         t = int(log_time_ns)
+        pt = t if not publish_time_ns or publish_time_ns < 0 else int(publish_time_ns)
         with self._lock:
             self._check_open()
             entry = self._topics.get(topic)
             if entry is None:
                 raise BagError(f"topic {topic} was not added to the bag")
             self._mcap.add_message(entry.channel_id, log_time=t, data=bytes(data),
-                                   publish_time=t)
+                                   publish_time=pt)
             entry.info.message_count += 1
             if self._start is None or t < self._start:
                 self._start = t
@@ -184,9 +199,8 @@ class BagWriter:
                     self.version, self.file_name, [t.info for t in self._topics.values()],
                     self._start, self._end, ros_distro=self.ros_distro,
                     custom_data=self.custom_data)
-                self._mcap.add_metadata("rosbag2", {
-                    "ROS_DISTRO": self.ros_distro,
-                    "serialized_metadata": md_mod.to_yaml(self.metadata)})
+                self._mcap.add_metadata(METADATA_NAME,
+                                        {SERIALIZED_KEY: md_mod.to_serialized(self.metadata)})
                 self._mcap.finish()
             finally:
                 self._stream.close()
