@@ -50,6 +50,7 @@ class McapScan:
     start_ns: int | None = None
     end_ns: int | None = None
     chunks: int = 0
+    chunk_bytes: int = 0                             # uncompressed bytes of the chunks read
     bad_chunks: list = field(default_factory=list)   # (offset, reason) of skipped chunks
     damage: list = field(default_factory=list)       # (offset, reason) of every problem met
     metadata: list = field(default_factory=list)     # (name, dict), in file order
@@ -137,6 +138,7 @@ class _Chunk:
     end: int            # offset just past the chunk record
     outer_ok: bool      # the record's length field agrees with the chunk's own lengths
     records: list       # parsed Schema/Channel/Message records, in order
+    size: int = 0       # uncompressed bytes
 
 
 def _read_chunk(buf, pos: int, size: int, validate_crcs: bool, known_channels) -> _Chunk:
@@ -194,7 +196,8 @@ def _read_chunk(buf, pos: int, size: int, validate_crcs: bool, known_channels) -
                              f"({exc or type(exc).__name__})") from None
         records.append((op, rec))
         p += 9 + length
-    return _Chunk(end=end, outer_ok=(_u64(buf, pos + 1) == end - pos - 9), records=records)
+    return _Chunk(end=end, outer_ok=(_u64(buf, pos + 1) == end - pos - 9), records=records,
+                  size=usize)
 
 
 def _read_summary(buf, size: int, scan: McapScan) -> None:
@@ -473,6 +476,7 @@ class _Walker:
             self.fail(f"Chunk record length field damaged ({length}, the chunk holds "
                       f"{ch.end - pos - 9} bytes); read from its own lengths", pos)
         scan.chunks += 1
+        scan.chunk_bytes += ch.size
         for op, rec in ch.records:
             self.deliver(op, rec)
         return ch.end

@@ -363,7 +363,9 @@ def _rewrite_mcap(mcap: pathlib.Path, scan: McapScan, md: md_mod.BagMetadata,
     ids: dict[int, int] = {}
     schema_ids: dict[int, int] = {}
     with open(tmp, "wb") as out:
-        w = Writer(out, chunk_size=DEFAULT_CHUNK_SIZE, compression=CompressionType.ZSTD,
+        # chunks of about the original size (the recorder closes them by time)
+        size = scan.chunk_bytes // scan.chunks if scan.chunks else DEFAULT_CHUNK_SIZE
+        w = Writer(out, chunk_size=max(1024, min(size, DEFAULT_CHUNK_SIZE)), compression=CompressionType.ZSTD,
                    enable_crcs=True, enable_data_crcs=True)
         w.start(profile=scan.profile or "ros2", library=scan.library or "lpv_mpc_av-bag repair")
         first = md_mod.initial(md.version, md.relative_file_paths[0], ros_distro=md.ros_distro,
