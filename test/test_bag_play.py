@@ -126,3 +126,57 @@ def test_play_errors_are_one_line(tmp_path, source_bag):
         w.write("/custom", 1, b"\x00\x01\x00\x00\x07\x00\x00\x00")
     rc, out, err = _play_cli(d)
     assert rc != 0 and "message type foo_msgs/msg/Bar is not installed" in err and "Traceback" not in err
+
+
+def _damage_middle_chunk(bag, dst):
+    """Copy of ``bag`` with garbage inside the data of its middle chunk; its (offset, number)."""
+    import shutil
+
+    from mcap.reader import make_reader
+    shutil.copytree(bag, dst)
+    mcap = next(dst.glob("*.mcap"))
+    with open(mcap, "rb") as f:
+        idx = list(make_reader(f).get_summary().chunk_indexes)
+    k = len(idx) // 2
+    data = bytearray(mcap.read_bytes())
+    at = idx[k].chunk_start_offset
+    data[at + 80:at + 120] = b"\x00" * 40
+    mcap.write_bytes(bytes(data))
+    return at, k + 1, len(idx)
+
+
+def test_damaged_chunk_one_line_error_or_skipped(tmp_path):
+    src = tmp_path / "src"
+    from lpv_mpc_av.bag.qos import QosProfile
+    from lpv_mpc_av.bag.writer import BagWriter
+    from lpv_mpc_av.msg_math import split_ns
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import serialize_message
+    with BagWriter(src, chunk_size=4000) as w:
+        w.add_topic("/vehicle/state", "nav_msgs/msg/Odometry", [QosProfile()])
+        for k in range(N):
+            o = Odometry()
+            o.header.stamp.sec, o.header.stamp.nanosec = split_ns(10**9 + k * 10**7)
+            o.pose.pose.position.x = float(k)
+            w.write("/vehicle/state", 10**9 + k * 10**6, serialize_message(o))
+    at, number, total = _damage_middle_chunk(src, tmp_path / "bad")
+    rc, out, err = _play_cli(tmp_path / "bad", "--no-progress")
+    assert rc != 0 and "Traceback" not in err, err
+    line = err.strip().splitlines()[-1]
+    assert len(err.strip().splitlines()) == 1, err
+    assert f"damaged chunk {number} at byte {at}" in line and "--skip-damaged" in line
+    assert "nothing published" in line
+    # --skip-damaged: every message of the intact chunks goes out, in order
+    from lpv_mpc_av.bag.mcapscan import scan_mcap
+    scan = scan_mcap(next((tmp_path / "bad").glob("*.mcap")))
+    kept = scan.message_count
+    assert 0 < kept < N and len(scan.bad_chunks) == 1
+    lis = _listen(tmp_path, "/vehicle/state", "--duration", 30, "--expect", kept)
+    ply = _play(tmp_path, tmp_path / "bad", "--skip-damaged", "--rate", 4,
+                "--wait-for-subscribers", 10)
+    stats = last_json_with(lis, "/vehicle/state", timeout=40)
+    assert ply.wait(timeout=30) == 0, ply.log_text()
+    assert f"damaged chunk {number} at byte {at}" in ply.log_text()
+    assert f"played {kept} messages" in ply.log_text()
+    stamps = stats["/vehicle/state"]["stamps"]
+    assert len(stamps) == kept and stamps == sorted(stamps)

@@ -51,7 +51,7 @@ class McapScan:
     end_ns: int | None = None
     chunks: int = 0
     chunk_bytes: int = 0                             # uncompressed bytes of the chunks read
-    bad_chunks: list = field(default_factory=list)   # (offset, reason) of skipped chunks
+    bad_chunks: list = field(default_factory=list)   # (offset, reason, chunk number) skipped
     damage: list = field(default_factory=list)       # (offset, reason) of every problem met
     metadata: list = field(default_factory=list)     # (name, dict), in file order
     data_end_offset: int = 0                         # end of the last complete data record
@@ -468,7 +468,7 @@ class _Walker:
             # framing intact (the next record checks out): skip this chunk only
             if length <= self.size - pos - 9 and (end == self.size or self.valid_at(end)
                                                   or self.plausible_after_chunk(end)):
-                scan.bad_chunks.append((pos, reason))
+                scan.bad_chunks.append((pos, reason, scan.chunks + len(scan.bad_chunks) + 1))
                 self.fail(f"damaged chunk at byte {pos}: {reason}", pos)
                 return end
             return None

@@ -8,15 +8,23 @@ recorded QoS (latched topics are re-latched: transient local, depth 1). Timing f
 bag's log times divided by ``--rate``. ``--clock`` publishes /clock from bag time (default
 100 Hz) so that nodes with use_sim_time follow the replay (a recorded /clock is then not
 replayed). A tqdm progress line goes to stderr.
+
+The bag is checked (every chunk decompressed and CRC-checked) before anything is published: a
+damaged bag is refused with one line naming the first damaged chunk and its byte offset, or, with
+``--skip-damaged``, played without the damaged chunks (from the damage-tolerant scan).
 """
 from __future__ import annotations
 
 import argparse
+import pathlib
 import sys
 import threading
 import time
 
-from .errors import BagError, MissingTopicsError
+from rclpy.node import Node
+
+from .errors import BagCorruptError, BagError, BagNotFoundError, MissingTopicsError
+from .mcapscan import scan_mcap
 from .topics import CLOCK
 
 NS = 1_000_000_000
@@ -57,6 +65,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no tqdm progress line")
     parser.add_argument("--duration", type=float, default=None,
                         help="stop after this many wall-clock seconds")
+    parser.add_argument("--skip-damaged", action="store_true",
+                        help="play every intact chunk of a damaged bag (default: refuse it, naming "
+                             "the damaged chunk and its byte offset, before publishing anything)")
 
 
 class _ClockThread(threading.Thread):
@@ -102,17 +113,132 @@ def run(args, rclpy_argv=None) -> int:
         return exc.exit_code
 
 
-def _run(args, rclpy_argv) -> int:
-    from .qos import adapt_offer_to_recorded
-    from .reader import open_bag
-    from .rosutil import StopFlag, init_rclpy, message_class
+# --- message sources ---------------------------------------------------------------------
+class _Conn:
+    """A topic of the bag: name, type, count and the recorded offered QoS (our QosProfile)."""
 
-    if args.rate <= 0:
-        raise BagError(f"--rate must be positive, not {args.rate}")
-    remaps = dict(args.remap)
-    stop = StopFlag().install()
-    with open_bag(args.bag) as reader:
-        present = {c.topic for c in reader.connections}
+    def __init__(self, topic, msgtype, msgcount, offers, key):
+        self.topic, self.msgtype, self.msgcount, self.offers, self.key = \
+            topic, msgtype, msgcount, offers, key
+
+
+class RosbagsSource:
+    """The bag through rosbags' AnyReader (streaming, log-time order). A damaged chunk met
+    while playing becomes one BagCorruptError naming the chunk and its byte offset."""
+
+    def __init__(self, bag_dir):
+        from .reader import open_bag
+        self.bag_dir = bag_dir
+        self._cm = open_bag(bag_dir)
+        self.reader = self._cm.__enter__()
+        offers = lambda c: _from_rosbags_qos(  # noqa: E731
+            [] if c.ext is None else list(getattr(c.ext, "offered_qos_profiles", []) or []))
+        self.connections = [_Conn(c.topic, c.msgtype, c.msgcount, offers(c), c)
+                            for c in self.reader.connections]
+        self.start_time, self.end_time = self.reader.start_time, self.reader.end_time
+
+    def messages(self, conns):
+        by_key = {id(c.key): c for c in conns}
+        it = self.reader.messages(connections=[c.key for c in conns])
+        while True:
+            try:
+                conn, t, raw = next(it)
+            except StopIteration:
+                return
+            except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds
+                from .reader import _diagnose
+                err = exc if isinstance(exc, BagError) else _diagnose(pathlib.Path(self.bag_dir), exc)
+                raise BagCorruptError(f"{err} (after part of the bag was published; "
+                                      "--skip-damaged plays the readable rest)") from None
+            yield by_key[id(conn)], t, raw
+
+    def close(self):
+        self._cm.__exit__(None, None, None)
+
+
+class ScanSource:
+    """The bag through the damage-tolerant scan (``--skip-damaged``): every message of every
+    intact chunk, in log-time order (held in memory); damaged chunks are skipped with a warning."""
+
+    def __init__(self, bag_dir, scan=None):
+        from .qos import parse_profiles
+        from .tools import find_mcap
+        items = []
+        self.scan = scan_mcap(find_mcap(bag_dir), validate_crcs=True, strict=False,
+                              on_message=lambda ch, m: items.append((m.log_time, ch.id, bytes(m.data))))
+        items.sort(key=lambda x: x[0])
+        self.items = items
+        self.connections = []
+        for cid, ch in sorted(self.scan.channels.items()):
+            schema = self.scan.schemas.get(ch.schema_id)
+            try:
+                offers = parse_profiles(ch.metadata.get("offered_qos_profiles", ""))
+            except ValueError:
+                offers = []
+            self.connections.append(_Conn(ch.topic, schema.name if schema else "", self.scan.counts.get(cid, 0),
+                                          offers, cid))
+        self.start_time = items[0][0] if items else 0
+        self.end_time = items[-1][0] if items else 0
+
+    def messages(self, conns):
+        by_key = {c.key: c for c in conns}
+        for t, cid, raw in self.items:
+            c = by_key.get(cid)
+            if c is not None:
+                yield c, t, raw
+
+    def close(self):
+        pass
+
+
+def damage_summary(scan) -> str | None:
+    """One line naming the first damaged chunk (number and byte offset), or the first problem."""
+    if scan.bad_chunks:
+        off, reason, number = scan.bad_chunks[0]
+        more = f" (and {len(scan.bad_chunks) - 1} more)" if len(scan.bad_chunks) > 1 else ""
+        return f"damaged chunk {number} at byte {off}: {reason}{more}"
+    if scan.problem and not scan.complete:
+        return f"{scan.problem} at byte {scan.problem_offset}"
+    return None
+
+
+def open_source(bag_dir, skip_damaged: bool, log=None):
+    """Check the bag before anything is published; the source to play it from."""
+    from .tools import find_mcap
+    bag = pathlib.Path(bag_dir)
+    if not bag.exists():
+        raise BagNotFoundError(f"no bag at {bag}")
+    mcap = find_mcap(bag)
+    scan = scan_mcap(mcap, validate_crcs=True, strict=False)
+    what = damage_summary(scan)
+    if what is None:
+        return RosbagsSource(bag)
+    if not skip_damaged:
+        raise BagCorruptError(f"bag {bag}: {mcap.name}: {what}; nothing published "
+                              "(--skip-damaged plays every intact chunk; `lpv-mpc bag repair` "
+                              "fixes the bag)", path=mcap, offset=scan.problem_offset)
+    src = ScanSource(bag)
+    if log is not None:
+        log.warning(f"{mcap.name}: {what}; playing the {src.scan.message_count} messages of the "
+                    f"{src.scan.chunks} intact chunks ({len(src.scan.bad_chunks)} skipped)")
+    return src
+
+
+# --- the node ----------------------------------------------------------------------------
+class PlayerNode(Node):
+    """Publishes a bag's messages (recorded CDR bytes) with the recorded QoS and timing."""
+
+    def __init__(self, source, args, context=None):
+        super().__init__("player", context=context)
+        self.clock_thread = None
+        from .qos import adapt_offer_to_recorded
+        from .rosutil import message_class
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rosgraph_msgs.msg import Clock
+
+        self.source, self.args = source, args
+        remaps = dict(args.remap)
+        present = {c.topic for c in source.connections}
         if args.topics:
             missing = [t for t in args.topics if t not in present]
             if missing:
@@ -121,116 +247,143 @@ def _run(args, rclpy_argv) -> int:
         wanted = set(args.topics) if args.topics else present
         if args.clock is not None:
             wanted.discard(CLOCK)
-        conns = [c for c in reader.connections if c.topic in wanted]
-        classes = {c.topic: message_class(c.msgtype) for c in conns}  # fail before ROS starts
-        if not conns:
+        self.conns = [c for c in source.connections if c.topic in wanted]
+        if not self.conns:
             raise MissingTopicsError(f"bag {args.bag}: nothing to play", [])
-        start_ns, end_ns = reader.start_time, reader.end_time
+        classes = {c.topic: message_class(c.msgtype) for c in self.conns}
+        log = self.get_logger()
+        self.pubs, self.latched_topics = {}, set()
+        for c in self.conns:
+            if c.topic in self.pubs:
+                continue
+            qos = adapt_offer_to_recorded(c.offers, depth=args.qos_depth)
+            out = remaps.get(c.topic, c.topic)
+            self.pubs[c.topic] = self.create_publisher(classes[c.topic], out, qos.to_rclpy())
+            if qos.latched:
+                self.latched_topics.add(c.topic)
+            log.info(f"publishing {c.topic}{' as ' + out if out != c.topic else ''} "
+                     f"[{c.msgtype}] {qos.reliability}/{qos.durability}")
+        if args.clock is not None:
+            clock_pub = self.create_publisher(
+                Clock, remaps.get(CLOCK, CLOCK), QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+            self.clock_thread = _ClockThread(clock_pub, args.clock)
+        self.published = 0
 
-        import rclpy
+    def play(self, stop) -> None:
         from rclpy.duration import Duration
-        from rclpy.node import Node
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from rosgraph_msgs.msg import Clock
-
-        context = init_rclpy(rclpy_argv or ["player"])
-        node = Node("player", context=context)
-        log = node.get_logger()
-        clock_thread = None
-        published = 0
+        from tqdm import tqdm
+        args, source, pubs = self.args, self.source, self.pubs
+        log = self.get_logger()
+        start_ns, end_ns = source.start_time, source.end_time
+        if args.wait_for_subscribers > 0:
+            t_end = time.monotonic() + args.wait_for_subscribers
+            while (time.monotonic() < t_end and not stop.is_set()
+                   and any(p.get_subscription_count() == 0 for p in pubs.values())):
+                time.sleep(0.02)
+        if args.delay > 0:
+            stop.event.wait(args.delay)
+        offset_ns = int(args.start_offset * NS)
+        t_first = start_ns + offset_ns
+        if t_first > end_ns and end_ns > start_ns:
+            raise BagError(f"--start-offset {args.start_offset} s is past the end of the bag "
+                           f"({(end_ns - start_ns) / NS:.3f} s)")
+        total = sum(c.msgcount for c in self.conns)
+        bar = tqdm(total=total, unit="msg", file=sys.stderr, mininterval=0.5,
+                   disable=args.no_progress, dynamic_ncols=False, ncols=100)
+        clock_thread = self.clock_thread
+        if clock_thread is not None:
+            clock_thread.start()
+        wall_stop = time.monotonic() + args.duration if args.duration else None
+        t_wall0 = time.monotonic()
+        loops = 0
         try:
-            pubs = {}
-            latched_topics = set()
-            for c in conns:
-                if c.topic in pubs:
-                    continue
-                offers = [] if c.ext is None else list(getattr(c.ext, "offered_qos_profiles", []) or [])
-                qos = adapt_offer_to_recorded(_from_rosbags_qos(offers), depth=args.qos_depth)
-                out = remaps.get(c.topic, c.topic)
-                pubs[c.topic] = node.create_publisher(classes[c.topic], out, qos.to_rclpy())
-                if qos.latched:
-                    latched_topics.add(c.topic)
-                log.info(f"publishing {c.topic}{' as ' + out if out != c.topic else ''} "
-                         f"[{c.msgtype}] {qos.reliability}/{qos.durability}")
-            if args.clock is not None:
-                clock_pub = node.create_publisher(
-                    Clock, remaps.get(CLOCK, CLOCK), QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
-                clock_thread = _ClockThread(clock_pub, args.clock)
-            if args.wait_for_subscribers > 0:
-                t_end = time.monotonic() + args.wait_for_subscribers
-                while (time.monotonic() < t_end and not stop.is_set()
-                       and any(p.get_subscription_count() == 0 for p in pubs.values())):
-                    time.sleep(0.02)
-            if args.delay > 0:
-                stop.event.wait(args.delay)
-            offset_ns = int(args.start_offset * NS)
-            t_first = start_ns + offset_ns
-            if t_first > end_ns and end_ns > start_ns:
-                raise BagError(f"--start-offset {args.start_offset} s is past the end of the bag "
-                               f"({(end_ns - start_ns) / NS:.3f} s)")
-            total = sum(c.msgcount for c in conns)
-            from tqdm import tqdm
-            bar = tqdm(total=total, unit="msg", file=sys.stderr, mininterval=0.5,
-                       disable=args.no_progress, dynamic_ncols=False, ncols=100)
-            if clock_thread is not None:
-                clock_thread.start()
-            wall_stop = time.monotonic() + args.duration if args.duration else None
-            t_wall0 = time.monotonic()
-            loops = 0
             while not stop.is_set():
                 loops += 1
                 latest_latched = {}
                 wall0 = time.monotonic()
                 if clock_thread is not None:
                     clock_thread.set_anchor(wall0, t_first, args.rate)
-                for conn, t, raw in reader.messages(connections=conns):
+                for conn, t, raw in source.messages(self.conns):
                     if stop.is_set() or (wall_stop and time.monotonic() > wall_stop):
                         stop.set()
                         break
                     if t < t_first:
-                        if conn.topic in latched_topics:
+                        if conn.topic in self.latched_topics:
                             latest_latched[conn.topic] = raw
                         bar.update(1)
                         continue
                     if latest_latched:  # re-latch what came before the start offset
                         for topic, data in latest_latched.items():
                             pubs[topic].publish(data)
-                            published += 1
+                            self.published += 1
                         latest_latched = {}
                     target = wall0 + (t - t_first) / NS / args.rate
                     delay = target - time.monotonic()
                     if delay > 0 and stop.event.wait(delay):
                         break
                     pubs[conn.topic].publish(raw)
-                    published += 1
+                    self.published += 1
                     bar.update(1)
                     if bar.n % 200 == 0:
                         bar.set_postfix_str(f"bag t={(t - start_ns) / NS:.2f}s", refresh=False)
                 for topic, data in latest_latched.items():
                     pubs[topic].publish(data)
-                    published += 1
+                    self.published += 1
                 if not args.loop:
                     break
                 bar.reset(total=total)
-            bar.close()
-            if args.hold > 0 and not stop.is_set():
-                if clock_thread is not None:
-                    clock_thread.set_anchor(time.monotonic(), clock_thread.now_ns() or end_ns, 0.0)
-                stop.event.wait(args.hold)
-            for p in pubs.values():
-                p.wait_for_all_acked(Duration(seconds=2))
-            elapsed = time.monotonic() - t_wall0
-            log.info(f"played {published} messages from {args.bag} in {elapsed:.3f} s "
-                     f"(rate {args.rate}, {loops} pass{'es' if loops != 1 else ''}"
-                     f"{', stopped by ' + stop.signal_name if stop.signal_name else ''})")
         finally:
+            bar.close()
+        if args.hold > 0 and not stop.is_set():
             if clock_thread is not None:
-                clock_thread.stop.set()
-                if clock_thread.is_alive():
-                    clock_thread.join(timeout=2)
-            node.destroy_node()
+                clock_thread.set_anchor(time.monotonic(), clock_thread.now_ns() or end_ns, 0.0)
+            stop.event.wait(args.hold)
+        for p in pubs.values():
+            p.wait_for_all_acked(Duration(seconds=2))
+        elapsed = time.monotonic() - t_wall0
+        log.info(f"played {self.published} messages from {args.bag} in {elapsed:.3f} s "
+                 f"(rate {args.rate}, {loops} pass{'es' if loops != 1 else ''}"
+                 f"{', stopped by ' + stop.signal_name if stop.signal_name else ''})")
+
+    def destroy_node(self):
+        if self.clock_thread is not None:
+            self.clock_thread.stop.set()
+            if self.clock_thread.is_alive():
+                self.clock_thread.join(timeout=2)
+        return super().destroy_node()
+
+
+def _run(args, rclpy_argv) -> int:
+    import rclpy
+    from rclpy.logging import get_logger
+
+    from .rosutil import StopFlag, init_rclpy, message_class
+
+    if args.rate <= 0:
+        raise BagError(f"--rate must be positive, not {args.rate}")
+    stop = StopFlag().install()
+    source = open_source(args.bag, args.skip_damaged, log=get_logger("player"))
+    try:
+        present = {c.topic for c in source.connections}  # fail before ROS starts
+        missing = [t for t in (args.topics or []) if t not in present]
+        if missing:
+            raise MissingTopicsError(f"bag {args.bag} has no topic {', '.join(missing)} "
+                                     f"(has: {', '.join(sorted(present))})", missing)
+        for c in source.connections:
+            if not args.topics or c.topic in args.topics:
+                message_class(c.msgtype)
+        context = init_rclpy(rclpy_argv or ["player"])
+        node = None
+        try:
+            node = PlayerNode(source, args, context=context)
+            node.play(stop)
+        finally:
+            if node is not None:
+                node.destroy_node()
             if context.ok():
                 rclpy.shutdown(context=context)
+    finally:
+        source.close()
     return 0
 
 
