@@ -161,3 +161,33 @@ def test_topics_parameter_selects_what_is_recorded(tmp_path):
     assert rec.stop() == 0
     md = md_mod.read(bag)
     assert md.counts() == {"/vehicle/state": published["/vehicle/state"], "/reference/full_path": 1}
+
+
+def test_latched_topics_published_before_the_recorder_are_recorded(tmp_path):
+    """reference/path and vehicle/start (reliable + transient local) published before the
+    recorder exists reach it; with --executor single the publisher's send time is stored."""
+    pub = _publisher(tmp_path, "--rate", RATE, "--sim-duration", 0.5, "--speed", 1,
+                     "--wait-subscribers", 0, "--wait-topics", "/none", "--linger", 30)
+    try:
+        assert wait_for_text(pub, '"finished"', 30), pub.log_text()
+        published = next(d for d in reversed(pub.json_lines()) if "published" in d)["published"] \
+            if wait_for_text(pub, '"published"', 30) else None
+        bag = tmp_path / "late"
+        rec = _recorder(bag, tmp_path, "--executor", "single")
+        assert wait_for_text(rec, "recording /vehicle/start", 20), rec.log_text()
+        t_end = time.monotonic() + 20
+        while time.monotonic() < t_end and "recording /reference/path" not in rec.log_text():
+            time.sleep(0.1)
+        time.sleep(2.0)
+        assert rec.stop() == 0, rec.log_text()
+    finally:
+        pub.stop()
+    counts = md_mod.read(bag).counts()
+    assert counts["/vehicle/start"] == 1 and counts["/reference/full_path"] == 1
+    assert counts["/reference/path"] == published["/reference/path"] > 0
+    assert "/vehicle/state" not in counts or counts["/vehicle/state"] == 0  # volatile: gone
+    from mcap.reader import make_reader
+    with open(bag / md_mod.read(bag).relative_file_paths[0], "rb") as f:
+        times = [(m.log_time, m.publish_time) for _s, _c, m in make_reader(f).iter_messages()]
+    assert times and all(0 < p < lt for lt, p in times)  # sent before it was received
+    assert all(lt - p > 10**8 for lt, p in times)  # published long before the recorder started

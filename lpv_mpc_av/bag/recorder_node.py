@@ -3,33 +3,67 @@
     recorder --output DIR [--topics T ...| --all] [--metadata-version 8|9]
              [--ros-args -p use_sim_time:=true]
 
-Subscriptions are raw (serialized CDR) with a deep history, stamped with the node clock (sim time
-when use_sim_time). The run contract's topics (lpv_mpc_av.bag.topics) are subscribed at start-up
-with the contract's QoS (reliable; transient local for latched topics), so nothing published after
-the recorder is up is missed; their bag channels are registered when the first publisher is seen,
+Subscriptions are raw (serialized CDR) with a deep history. As rosbag2 does, each message's log
+time is its receive time (the node clock when use_sim_time, else the DDS receive timestamp) and
+its publish time the publisher's send time (the DDS source timestamp). Topic names are resolved
+against the recorder's namespace (``--ros-args -r __ns:=/car1`` records /car1/vehicle/state ...).
+The run contract's topics (lpv_mpc_av.bag.topics) are subscribed at start-up with the contract's
+QoS (reliable; transient local for the latched topics: reference/full_path, reference/path,
+vehicle/start, so that what was published before the recorder was up is still delivered), so
+nothing published after the recorder is up is missed; their bag channels are registered when the first publisher is seen,
 with that publisher's offered QoS (a best-effort publisher gets a matching subscription then).
 Other topics (``--all``, or not in the contract) are subscribed once a publisher is seen, with the
 QoS that matches every publisher (reliable / transient local only when all publishers are).
 With ``--ready-file PATH`` the recorder writes PATH once its start-up subscriptions exist. Callbacks only queue;
-a writer thread appends to the bag and closes chunks by size and age, so a SIGKILL leaves every
-completed chunk readable (``lpv-mpc bag repair`` restores metadata.yaml). SIGINT and SIGTERM
+a writer thread appends to the bag and closes chunks by size and by age (``--chunk-duration``,
+default 0.25 s), so a SIGKILL loses at most the last chunk duration plus one writer period
+(20 ms) of messages; every completed chunk stays readable (``lpv-mpc bag repair`` restores
+metadata.yaml and the summary). SIGINT and SIGTERM
 drain what DDS already delivered, then close the bag properly.
 """
 from __future__ import annotations
 
 import argparse
+import collections
 import datetime
 import functools
-import collections
+import gc
 import sys
 import threading
 import time
 from collections import Counter
 
+from rclpy.node import Node
+
+from . import topics as T
 from .errors import BagError, UnknownMessageTypeError
 from .topics import ALL_EXCLUDED, DEFAULT_TOPICS, TOPIC_TYPES
 
 DEFAULT_DEPTH = 2000
+DEFAULT_CHUNK_DURATION_S = 0.25
+
+# Topics of this round's contract that topics.py may not list yet (interface contract item 1):
+# recorded by default, with these types.
+START_TOPIC = "vehicle/start"
+DEBUG_TOPIC = "controller/debug"
+EXTRA_TYPES = {START_TOPIC: "std_msgs/msg/Header", DEBUG_TOPIC: "diagnostic_msgs/msg/DiagnosticArray"}
+# Published reliable + transient local: subscribed transient local, so that the last sample
+# published before the recorder's subscription matched is still delivered.
+RECORD_LATCHED = (T.FULL_PATH, T.REFERENCE, START_TOPIC)
+
+
+def _bare(name: str) -> str:
+    return name.lstrip("/")
+
+
+def contract_types() -> dict[str, str]:
+    """Unresolved contract topic name -> type, topics.py's plus this round's new ones."""
+    out = dict(TOPIC_TYPES)
+    have = {_bare(n) for n in out}
+    for name, typ in EXTRA_TYPES.items():
+        if name not in have:
+            out[name] = typ
+    return out
 
 
 def default_output() -> str:
@@ -52,32 +86,45 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help="seconds between looks for new publishers (default 0.2)")
     parser.add_argument("--chunk-size", type=int, default=None,
                         help="MCAP chunk size in bytes before a chunk is closed (default 256 KiB)")
-    parser.add_argument("--flush-interval", type=float, default=None,
-                        help="close the open chunk after this many seconds (default 1.0)")
+    parser.add_argument("--chunk-duration", "--flush-interval", dest="chunk_duration", type=float,
+                        default=None,
+                        help="close the open chunk after this many seconds (default 0.25); a "
+                             "SIGKILL loses at most this much (+ 20 ms) of the recording")
     parser.add_argument("--duration", type=float, default=None,
                         help="stop after this many wall-clock seconds")
     parser.add_argument("--use-sim-time", action="store_true",
                         help="stamp with /clock (same as --ros-args -p use_sim_time:=true)")
     parser.add_argument("--executor", choices=("events", "single", "multi"), default="events",
-                        help="rclpy executor (default: events, the fastest)")
+                        help="rclpy executor (default: events, the fastest; where it is missing, "
+                             "single). Kilted's EventsExecutor cannot call callbacks that take "
+                             "message info (SystemError), so with it publish_time = log time; "
+                             "single/multi store the publisher's source timestamp")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing bag directory")
     parser.add_argument("--ready-file", default=None, metavar="PATH",
                         help="write PATH once the start-up subscriptions exist (for scripts that start "
                              "the publishers after the recorder)")
 
 
-class Recorder:
-    """Owns the node, the subscriptions, the queue and the writer thread."""
+class RecorderNode(Node):
+    """The recorder: subscriptions, a queue and the writer thread that appends to the bag."""
 
     WRITE_PERIOD_S = 0.02
 
-    def __init__(self, node, writer, *, topics, record_all, depth, discovery_period, ready_file=None):
-        self.node = node
+    def __init__(self, writer, *, topics=None, record_all=False, depth=DEFAULT_DEPTH,
+                 discovery_period=0.2, ready_file=None, message_info=True, context=None,
+                 parameter_overrides=None):
+        super().__init__("recorder", context=context, parameter_overrides=parameter_overrides or [])
+        node = self
+        self.node = self
         self.writer = writer
-        self.topics = list(topics)
+        types = contract_types()
+        self.contract = {self.resolve(n): t for n, t in types.items()}
+        self.latched = {self.resolve(n) for n in RECORD_LATCHED}
+        self.topics = [self.resolve(t) for t in (topics if topics is not None else types)]
         self.record_all = record_all
         self.depth = depth
-        self.subscriptions = {}
+        self.message_info = message_info
+        self.subs = {}
         self.early: dict[str, tuple[str, object]] = {}  # topic -> (type, subscription QoS): not registered yet
         self.registered: set[str] = set()
         self.pending: dict[str, list] = collections.defaultdict(list)  # messages of unregistered topics
@@ -97,33 +144,45 @@ class Recorder:
         self.discover()
         if ready_file:
             import pathlib
-            pathlib.Path(ready_file).write_text(" ".join(sorted(self.subscriptions)) + "\n")
+            pathlib.Path(ready_file).write_text(" ".join(sorted(self.subs)) + "\n")
         # Steady clock: with use_sim_time a ROS-time timer would wait for the first /clock,
         # which only flows once discovery has subscribed to it.
         from rclpy.clock import Clock, ClockType
         self.timer = node.create_timer(discovery_period, self.discover,
                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
 
+    def resolve(self, name: str) -> str:
+        """A topic name resolved against the node's namespace (and remappings)."""
+        try:
+            return self.resolve_topic_name(name)
+        except Exception:  # noqa: BLE001 - an invalid name: recorded as given, errors later
+            return name if name.startswith("/") else "/" + name
+
+    def _subscribe(self, cls, topic, qos):
+        if self.message_info:
+            cb = functools.partial(self._on_message_info, topic)
+        else:
+            cb = functools.partial(self._on_message, topic)
+        return self.create_subscription(cls, topic, cb, qos, raw=True)
+
     # --- discovery -----------------------------------------------------------------------
     def subscribe_contract(self) -> None:
         """Subscribe the contract's topics now, before any publisher exists."""
         from .qos import QosProfile
         from .rosutil import message_class
-        from .topics import LATCHED
         for topic in self.topics:
-            msgtype = TOPIC_TYPES.get(topic)
+            msgtype = self.contract.get(topic)
             if msgtype is None:
                 continue
             request = QosProfile(history="keep_last", depth=self.depth, reliability="reliable",
-                                 durability="transient_local" if topic in LATCHED else "volatile")
+                                 durability="transient_local" if topic in self.latched else "volatile")
             try:
                 cls = message_class(msgtype)
             except (UnknownMessageTypeError, BagError) as exc:
                 self.node.get_logger().error(f"not recording {topic}: {exc}")
                 self.failed.add(topic)
                 continue
-            self.subscriptions[topic] = self.node.create_subscription(
-                cls, topic, functools.partial(self._on_message, topic), request.to_rclpy(), raw=True)
+            self.subs[topic] = self._subscribe(cls, topic, request.to_rclpy())
             self.early[topic] = (msgtype, request)
 
     def candidates(self) -> list[str]:
@@ -141,7 +200,7 @@ class Recorder:
         from .qos import QosProfile, adapt_request_to_offers
         from .rosutil import message_class
         for topic in self.candidates():
-            if topic in self.failed or (topic in self.subscriptions and topic not in self.early):
+            if topic in self.failed or (topic in self.subs and topic not in self.early):
                 continue
             infos = self.node.get_publishers_info_by_topic(topic)
             infos = [i for i in infos if not (i.node_name == self.node.get_name()
@@ -155,7 +214,7 @@ class Recorder:
                 self.failed.add(topic)
                 continue
             msgtype = types[0]
-            expected = TOPIC_TYPES.get(topic)
+            expected = self.contract.get(topic)
             if expected and expected != msgtype and not self.record_all:
                 log.warning(f"{topic} is published as {msgtype}, the run contract says {expected}; "
                             "recording what is published")
@@ -175,7 +234,7 @@ class Recorder:
                          f"durability={request.durability} depth={request.depth} (subscribed at start-up)")
                 continue
             if early is not None:  # the publishers need another QoS (or type): resubscribe
-                self.node.destroy_subscription(self.subscriptions.pop(topic))
+                self.node.destroy_subscription(self.subs.pop(topic))
                 with self._reg_lock:
                     stale = self.pending.pop(topic, [])
                 if stale:
@@ -188,8 +247,7 @@ class Recorder:
                 log.error(f"not recording {topic}: {exc}")
                 self.failed.add(topic)
                 continue
-            self.subscriptions[topic] = self.node.create_subscription(
-                cls, topic, functools.partial(self._on_message, topic), request.to_rclpy(), raw=True)
+            self.subs[topic] = self._subscribe(cls, topic, request.to_rclpy())
             log.info(f"recording {topic} [{msgtype}] reliability={request.reliability} "
                      f"durability={request.durability} depth={request.depth}")
 
@@ -213,7 +271,18 @@ class Recorder:
         return time.time_ns()
 
     def _on_message(self, topic, data):
-        self.queue.append((topic, self._stamp_ns(), data))
+        self.queue.append((topic, self._stamp_ns(), data, 0))
+        self.received[topic] += 1
+        self.last_receive = time.monotonic()
+
+    def _on_message_info(self, topic, data, info):
+        # rosbag2's rule: log time = node clock with sim time, else the DDS receive time;
+        # publish time = the publisher's source timestamp
+        if self._sim_time:
+            t = self._clock.now().nanoseconds
+        else:
+            t = info.get("received_timestamp") or time.time_ns()
+        self.queue.append((topic, t, data, info.get("source_timestamp") or 0))
         self.received[topic] += 1
         self.last_receive = time.monotonic()
 
@@ -262,7 +331,7 @@ class Recorder:
 
     def close(self):
         self.discover()  # register channels of publishers seen since the last discovery tick
-        for sub in self.subscriptions.values():
+        for sub in self.subs.values():
             self.node.destroy_subscription(sub)
         self.register_leftovers()
         self._stop_writer.set()
@@ -278,38 +347,53 @@ def _param(node, name, default, cli_value):
 
 def run(args, rclpy_argv=None) -> int:
     import rclpy
-    from rclpy.node import Node
+    from rclpy.parameter import Parameter
 
     from .rosutil import StopFlag, init_rclpy, make_executor
     from .writer import BagWriter
 
     stop = StopFlag().install()
-    overrides = ["--ros-args", "-p", "use_sim_time:=true"] if args.use_sim_time else []
-    context = init_rclpy((rclpy_argv or ["recorder"]) + overrides)
-    node = Node("recorder", context=context)
-    log = node.get_logger()
+    context = init_rclpy(rclpy_argv or ["recorder"])
+    overrides = [Parameter("use_sim_time", Parameter.Type.BOOL, True)] if args.use_sim_time else []
+    # the parameters are read before the bag exists: a throw-away node holds them
+    pnode = Node("recorder", context=context, parameter_overrides=overrides)
+    log = pnode.get_logger()
     recorder = None
     writer = None
     code = 0
+    output = None
     try:
-        output = _param(node, "output", "", args.output) or default_output()
-        topics = _param(node, "topics", list(DEFAULT_TOPICS), args.topics)
-        record_all = bool(_param(node, "all", False, True if args.all else None))
-        version = int(_param(node, "metadata_version", 9, args.metadata_version))
-        depth = int(_param(node, "qos_depth", DEFAULT_DEPTH, args.qos_depth))
-        period = float(_param(node, "discovery_period", 0.2, args.discovery_period))
-        chunk = int(_param(node, "chunk_size", 256 * 1024, args.chunk_size))
-        flush = float(_param(node, "flush_interval", 1.0, args.flush_interval))
-        writer = BagWriter(output, version=version, chunk_size=chunk, flush_interval_s=flush,
+        output = _param(pnode, "output", "", args.output) or default_output()
+        topics = _param(pnode, "topics", list(contract_types()), args.topics)
+        record_all = bool(_param(pnode, "all", False, True if args.all else None))
+        version = int(_param(pnode, "metadata_version", 9, args.metadata_version))
+        depth = int(_param(pnode, "qos_depth", DEFAULT_DEPTH, args.qos_depth))
+        period = float(_param(pnode, "discovery_period", 0.2, args.discovery_period))
+        chunk = int(_param(pnode, "chunk_size", 256 * 1024, args.chunk_size))
+        duration = float(_param(pnode, "chunk_duration", DEFAULT_CHUNK_DURATION_S, args.chunk_duration))
+        sim = bool(pnode.get_parameter("use_sim_time").value)
+        if duration <= 0:
+            raise BagError(f"chunk_duration must be positive, not {duration}")
+        pnode.destroy_node()
+        pnode = None
+        writer = BagWriter(output, version=version, chunk_size=chunk, flush_interval_s=duration,
                            overwrite=args.overwrite)
-        sim = node.get_parameter("use_sim_time").value
-        log.info(f"recording to {output} (metadata v{version}, "
-                 f"{'all topics' if record_all else ' '.join(topics)}, "
-                 f"{'sim' if sim else 'system'} time)")
-        recorder = Recorder(node, writer, topics=topics, record_all=record_all, depth=depth,
-                            discovery_period=period, ready_file=args.ready_file)
         executor = make_executor(args.executor, context)
-        executor.add_node(node)
+        events = "EventsExecutor" in type(executor).__name__
+        recorder = RecorderNode(writer, topics=topics, record_all=record_all, depth=depth,
+                                discovery_period=period, ready_file=args.ready_file,
+                                message_info=not events, context=context,
+                                parameter_overrides=overrides)
+        log = recorder.get_logger()
+        log.info(f"recording to {output} (metadata v{version}, "
+                 f"{'all topics' if record_all else ' '.join(recorder.topics)}, "
+                 f"{'sim' if sim else 'system'} time, chunks of {duration:g} s, publish time "
+                 f"{'= log time (events executor)' if events else 'from the source timestamp'})")
+        executor.add_node(recorder)
+        # Start-up objects (rclpy, the node, the writer) live as long as the process: out of the
+        # cyclic collector's sight (as the other nodes do; no collect first, the subscriptions
+        # already receive)
+        gc.freeze()
         t_stop = time.monotonic() + args.duration if args.duration else None
         while not stop.is_set() and context.ok():
             executor.spin_once(timeout_sec=0.1)
@@ -328,7 +412,7 @@ def run(args, rclpy_argv=None) -> int:
                 total = sum(recorder.received.values())
                 log.info(f"bag closed: {output} ({md.message_count} messages written, "
                          f"{total} received{', stopped by ' + stop.signal_name if stop.signal_name else ''})")
-                for topic in sorted(set(recorder.received) | set(recorder.subscriptions)):
+                for topic in sorted(set(recorder.received) | set(recorder.subs)):
                     log.info(f"  {topic}: {recorder.received.get(topic, 0)} received, "
                              f"{md.counts().get(topic, 0)} written")
                 if recorder.write_error is not None:
@@ -337,7 +421,9 @@ def run(args, rclpy_argv=None) -> int:
             elif writer is not None:
                 writer.close()
         finally:
-            node.destroy_node()
+            for n in (recorder, pnode):
+                if n is not None:
+                    n.destroy_node()
             if context.ok():
                 rclpy.shutdown(context=context)
     return code

@@ -6,7 +6,8 @@ Used by the bag tests and ``bench/recorder.py`` (and handy to try the recorder a
 
 Step k (sim time t = k / rate) publishes /clock = t (with ``--clock``) and /vehicle/state with
 the values of :func:`odom_values`; every ``--slow-every`` steps /control/command, /diagnostics,
-/reference/path and /controller/predicted_path; /reference/full_path once, latched. Sim time
+/reference/path (transient local) and /controller/predicted_path; /reference/full_path and
+vehicle/start once, latched. Sim time
 runs ``--speed`` times faster than wall time (0 = as fast as delivery allows). Every
 ``--ack-every`` messages the publisher waits until the subscribers acknowledged them, so
 nothing is dropped on the publisher side. The per-topic counts go to stdout as one JSON line.
@@ -22,6 +23,7 @@ import time
 from . import topics as T
 
 NS = 1_000_000_000
+START = "vehicle/start"  # contract item 1 (std_msgs/msg/Header, latched)
 
 
 def odom_values(k: int, rate: float) -> dict:
@@ -50,6 +52,7 @@ def main(argv=None) -> int:
     p.add_argument("--slow-every", type=int, default=10,
                    help="steps between command/diagnostics/path messages (0 = none)")
     p.add_argument("--no-full-path", action="store_true", help="do not publish the latched path")
+    p.add_argument("--no-start", action="store_true", help="do not publish the latched vehicle/start")
     p.add_argument("--wait-subscribers", type=float, default=10.0,
                    help="seconds to wait for a subscriber on /vehicle/state before publishing")
     p.add_argument("--wait-topics", nargs="+", default=None, metavar="TOPIC",
@@ -72,6 +75,7 @@ def main(argv=None) -> int:
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
+    from std_msgs.msg import Header
 
     from ..msg_math import split_ns, sec_to_ns, yaw_to_quat
 
@@ -88,11 +92,17 @@ def main(argv=None) -> int:
     if args.slow_every:
         pubs[T.COMMAND] = node.create_publisher(JointState, T.COMMAND, reliable)
         pubs[T.DIAGNOSTICS] = node.create_publisher(DiagnosticArray, T.DIAGNOSTICS, reliable)
-        pubs[T.REFERENCE] = node.create_publisher(Path, T.REFERENCE, reliable)
+        # as the reference node publishes it: reliable + transient local
+        pubs[T.REFERENCE] = node.create_publisher(Path, T.REFERENCE, QoSProfile(
+            depth=reliable.depth, reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL))
         pubs[T.PREDICTED] = node.create_publisher(Path, T.PREDICTED, reliable)
     if not args.no_full_path:
         pubs[T.FULL_PATH] = node.create_publisher(Path, T.FULL_PATH, latched)
+    if not args.no_start:
+        pubs[START] = node.create_publisher(Header, START, latched)
     counts = {name: 0 for name in pubs}
+    resolved = {name: node.resolve_topic_name(name) for name in pubs}
 
     def stamp(ns):
         s, n = split_ns(ns)
@@ -116,10 +126,12 @@ def main(argv=None) -> int:
 
     if T.FULL_PATH in pubs:
         publish(T.FULL_PATH, path_msg(full_path_points(), 0))
+    if START in pubs:  # the plant's time origin, latched (before any subscriber exists)
+        publish(START, Header(stamp=stamp(0), frame_id="map"))
     # Wait until every (volatile) topic has a subscriber, e.g. the recorder: what is published
     # before a subscription matched is not delivered to it.
     t_wait = time.monotonic() + args.wait_subscribers
-    volatile = [pub for name, pub in pubs.items() if name != T.FULL_PATH
+    volatile = [pub for name, pub in pubs.items() if name not in (T.FULL_PATH, START)
                 and (args.wait_topics is None or name in args.wait_topics)]
     while (any(pub.get_subscription_count() == 0 for pub in volatile)
            and time.monotonic() < t_wait):
@@ -172,7 +184,8 @@ def main(argv=None) -> int:
     print(json.dumps({"finished": True, "publish_s": wall}), flush=True)
     for pub in pubs.values():
         pub.wait_for_all_acked(Duration(seconds=5))
-    print(json.dumps({"published": counts, "wall_s": wall, "steps": steps}), flush=True)
+    print(json.dumps({"published": {resolved[k]: v for k, v in counts.items()}, "wall_s": wall,
+                      "steps": steps}), flush=True)
     if args.linger > 0:
         time.sleep(args.linger)
     node.destroy_node()
