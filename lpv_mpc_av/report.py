@@ -45,11 +45,14 @@ def _scenario_of(run) -> str | None:
 
 def _reference_from_full_path(run):
     from reference_publisher.references import SplinePath
-    items = run.messages.get("/reference/full_path") or []
+    from lpv_mpc_av.bag import topics as T
+    items = run.messages.get(T.FULL_PATH) or []
     if not items:
         raise ReportError(f"{run.path}: no reference: give --scenario (the bag has no /reference/full_path)")
     msg = items[-1][1]
-    t = np.array([p.header.stamp.sec + p.header.stamp.nanosec * 1e-9 for p in msg.poses])
+    # pose stamps relative to the run's origin (contract item 7), in integer ns first
+    t = np.array([(p.header.stamp.sec * 1_000_000_000 + p.header.stamp.nanosec - run.t0_ns) * 1e-9
+                  for p in msg.poses])
     x = np.array([p.pose.position.x for p in msg.poses])
     y = np.array([p.pose.position.y for p in msg.poses])
     if len(t) < 2:

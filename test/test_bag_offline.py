@@ -201,13 +201,42 @@ def test_load_run_arrays(bag):
     assert run.state.x[k] == 0.5 * k and run.state.y[k] == -0.25 * k
     assert run.state.yaw[k] == wire_yaw(0.01 * k - 3.0)
     assert run.state.vx[k] == 4.0 + 0.001 * k and run.state.yaw_rate[k] == -0.1
-    assert run.state.t[0] == pytest.approx(1e-9) and run.t0_ns == 0
+    # times relative to the run's origin: no vehicle/start here, so the first state stamp (1 ns)
+    assert run.t0_ns == 1 and run.state.t[0] == 0.0 and run.state.stamp[0] == 0.0
+    assert run.state.stamp_ns[3] == 15_000_001 and run.state.stamp[3] == pytest.approx(0.015)
     assert run.command.delta[1] == -0.02 * 4 and run.command.a[1] == 0.3  # by JointState name
     t, v = run.diagnostic("solve_ms", name="mpc")
     assert list(v[:3]) == [0.0, 4.0, 8.0] and len(t) == 150
     assert len(run.full_path) == 20 and run.full_path.y[3] == 6.0
     assert run.full_path.yaw[2] == pytest.approx(0.2)
     assert run.state.as_matrix().shape == (N, 6)
+
+
+def test_origin_is_vehicle_start_and_namespaced_topics_are_found(tmp_path):
+    """A 2026 lock-step bag under /car1: times relative to vehicle/start, exact in ns."""
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Header
+    origin = 1_797_000_000 * 10**9
+    d = tmp_path / "ns"
+    with BagWriter(d) as w:
+        w.add_topic("/car1/vehicle/start", "std_msgs/msg/Header", [QosProfile(durability="transient_local")])
+        w.add_topic("/car1/vehicle/state", "nav_msgs/msg/Odometry", [QosProfile()])
+        w.add_topic("/car1/control/command", "sensor_msgs/msg/JointState", [QosProfile()])
+        h = Header()
+        h.stamp.sec, h.stamp.nanosec = divmod(origin, 10**9)
+        w.write("/car1/vehicle/start", origin, serialize_message(h))
+        for k in range(5):
+            o = Odometry()
+            o.header.stamp.sec, o.header.stamp.nanosec = divmod(origin + 50_000_000 * k + 7, 10**9)
+            w.write("/car1/vehicle/state", origin + 50_000_000 * k + 7, serialize_message(o))
+            w.write("/car1/control/command", origin + 50_000_000 * k + 8,
+                    _joint_state_cdr(["steering_angle", "acceleration"], [0.1, 0.2]))
+    run = load_run(d)
+    assert run.t0_ns == origin and len(run.state) == 5 and len(run.command) == 5
+    assert run.state.stamp.tolist() == [(50_000_000 * k + 7) / 1e9 for k in range(5)]
+    assert run.state.t[2] == 0.100000007 and run.command.delta[0] == 0.1
+    assert set(read_bag(d, ["vehicle/state"], require=["/vehicle/state"])) == {"vehicle/state"}
 
 
 def test_metadata_version_8_on_request(tmp_path):
@@ -303,8 +332,10 @@ def test_cli_errors_are_one_line(tmp_path, bag):
     rc, out, err = _cli("info", d3)
     assert rc != 0 and "not an MCAP file (bad magic)" in err and "Traceback" not in err
     # missing topics
-    rc, out, err = _cli("validate", bag, "--contract")
+    rc, out, err = _cli("validate", bag, "--contract", "lockstep")
     assert rc != 0 and "lacks expected topics: /reference/path" in err and "/clock" in err
+    rc, out, err = _cli("validate", bag, "--contract")  # auto: no /clock, so real time
+    assert rc != 0 and "/reference/path" in err and "/vehicle/start" in err and "/clock" not in err
     with pytest.raises(MissingTopicsError, match="lacks expected topics: /clock"):
         read_bag(bag, require=["/vehicle/state", "/clock"])
     # no bag
@@ -314,6 +345,20 @@ def test_cli_errors_are_one_line(tmp_path, bag):
     rc, out, err = _cli("info", bag)
     assert rc == 0 and "/vehicle/state" in out and "nav_msgs/msg/Odometry" in out and str(N) in out
     assert "Duration:       2.995 s" in out
+
+
+def test_contract_per_mode_and_namespace():
+    from lpv_mpc_av.bag import contract as C
+    lock = C.contract_topics("lockstep")
+    real = C.contract_topics("realtime", "/car1")
+    assert "/clock" in lock and "/vehicle/start" in lock and "/vehicle/state" in lock
+    assert "/clock" not in real and "/car1/vehicle/start" in real and "/diagnostics" in real
+    assert "/car1/control/command" in real
+    topics = ["/car1/vehicle/state", "/diagnostics"]
+    assert C.find_namespace(topics) == "/car1" and C.find_namespace(["/vehicle/state"]) == "/"
+    assert C.bag_topic(topics, "vehicle/state") == "/car1/vehicle/state"
+    assert C.detect_mode(topics) == "realtime" and C.detect_mode(topics + ["/clock"]) == "lockstep"
+    assert C.detect_mode(topics + ["/clock"], {C.MODE_KEY: "realtime"}) == "realtime"
 
 
 def test_unknown_message_type(tmp_path):

@@ -67,7 +67,7 @@ def test_sixty_sim_seconds_at_200hz_nothing_lost(tmp_path):
     # log times are sim (node clock = /clock) times, never behind the message's own stamp
     run = load_run(bag)
     assert run.state.log_ns.max() <= 60 * 10**9 and np.all(np.diff(run.state.log_ns) >= 0)
-    assert np.all(run.state.log_ns[1:] >= (run.state.stamp[1:] * 1e9).round() - 1)
+    assert np.all(run.state.log_ns[1:] >= run.state.stamp_ns[1:])
     assert np.array_equal(run.state.yaw[:50], [wire_yaw(odom_values(k, RATE)["yaw"]) for k in range(50)])
     c = command_values(10, RATE)
     assert run.command.delta[1] == c["delta"] and run.command.a[1] == c["a"]

@@ -8,7 +8,6 @@ import argparse
 import sys
 
 from .errors import BagError
-from .topics import DEFAULT_TOPICS
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -20,8 +19,14 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     p.add_argument("bag", help="bag directory")
     p.add_argument("--expect", nargs="+", default=[], metavar="TOPIC",
                    help="topics that must be present")
-    p.add_argument("--contract", action="store_true",
-                   help="expect every topic of the run contract (" + ", ".join(DEFAULT_TOPICS) + ")")
+    p.add_argument("--contract", nargs="?", const="auto", default=None,
+                   choices=("auto", "lockstep", "realtime"), metavar="MODE",
+                   help="expect every topic of the run contract for MODE (lockstep: with /clock; "
+                        "realtime: without; auto (default): from the bag's custom_data, else "
+                        "lockstep when it has /clock)")
+    p.add_argument("--namespace", default=None,
+                   help="namespace the contract's relative names resolve in (default: the bag's, "
+                        "from its .../vehicle/state)")
     p.add_argument("--no-decode", action="store_true", help="skip deserialising every message")
     p = sub.add_parser("repair", help="rebuild metadata.yaml (and a finished MCAP) from the "
                                       "readable part of the MCAP, e.g. after a SIGKILL")
@@ -41,7 +46,9 @@ def run(args) -> int:
         if args.bag_command == "info":
             print(tools.bag_info(args.bag).format())
         elif args.bag_command == "validate":
-            expect = list(args.expect) + (list(DEFAULT_TOPICS) if args.contract else [])
+            expect = list(args.expect)
+            if args.contract:
+                expect += tools.expected_contract(args.bag, args.contract, args.namespace)
             print(tools.validate_bag(args.bag, expect_topics=expect,
                                      decode=not args.no_decode).format())
         elif args.bag_command == "repair":

@@ -88,22 +88,30 @@ def read_bag(bag_dir, topics=None, *, require=()) -> dict[str, list[tuple[int, o
     """Every message of the bag (or of ``topics``) decoded, in log-time order per topic.
 
     ``require``: topics that must be in the bag (MissingTopicsError otherwise); topics named in
-    ``topics`` but absent are returned as empty lists.
+    ``topics`` but absent are returned as empty lists. A name that is not in the bag as given
+    is looked up as a run-contract topic in the bag's namespace (``vehicle/state`` or
+    ``/vehicle/state`` -> ``/car1/vehicle/state``); the result is keyed by the names asked for.
     """
     from rosbags.highlevel import AnyReaderError
+
+    from .contract import bag_topic
     bag_dir = pathlib.Path(bag_dir)
     with open_bag(bag_dir) as reader:
         present = {c.topic for c in reader.connections}
-        missing = [t for t in require if t not in present]
+
+        def name_in_bag(t):
+            return t if t in present else bag_topic(present, t)
+        missing = [t for t in require if name_in_bag(t) not in present]
         if missing:
             raise MissingTopicsError(f"bag {bag_dir} lacks expected topics: {', '.join(missing)}"
                                      f" (has: {', '.join(sorted(present)) or 'none'})", missing)
-        wanted = present if topics is None else set(topics)
-        out: dict[str, list] = {t: [] for t in (sorted(present) if topics is None else topics)}
-        conns = [c for c in reader.connections if c.topic in wanted]
+        asked = sorted(present) if topics is None else list(topics)
+        key = {name_in_bag(t): t for t in asked}
+        out: dict[str, list] = {t: [] for t in asked}
+        conns = [c for c in reader.connections if c.topic in key]
         try:
             for conn, t, raw in reader.messages(connections=conns):
-                out[conn.topic].append((t, reader.deserialize(raw, conn.msgtype)))
+                out[key[conn.topic]].append((t, reader.deserialize(raw, conn.msgtype)))
         except (AnyReaderError, Exception) as exc:  # noqa: BLE001
             if isinstance(exc, BagError):
                 raise
@@ -112,8 +120,8 @@ def read_bag(bag_dir, topics=None, *, require=()) -> dict[str, list[tuple[int, o
 
 
 # --- the run contract as arrays ------------------------------------------------------------
-def _stamp_s(header) -> float:
-    return header.stamp.sec + header.stamp.nanosec / NS
+def _stamp_ns(header) -> int:
+    return int(header.stamp.sec) * NS + int(header.stamp.nanosec)
 
 
 def _yaw(q) -> float:
@@ -123,11 +131,13 @@ def _yaw(q) -> float:
 
 @dataclass
 class StateSeries:
-    """``/vehicle/state``: t (s since bag start), stamp (header, s), log_ns and the state
-    [Vx, Vy, yaw, yaw_rate, X, Y] as separate arrays."""
+    """``vehicle/state``: t (log time, s since the run's origin), stamp (header, s since the
+    origin), stamp_ns (header, absolute ns), log_ns and the state [Vx, Vy, yaw, yaw_rate, X, Y]
+    as separate arrays."""
     t: np.ndarray
     stamp: np.ndarray
     log_ns: np.ndarray
+    stamp_ns: np.ndarray
     vx: np.ndarray
     vy: np.ndarray
     yaw: np.ndarray
@@ -145,10 +155,12 @@ class StateSeries:
 
 @dataclass
 class CommandSeries:
-    """``/control/command``: steering angle delta (rad) and acceleration a (m/s^2)."""
+    """``control/command``: steering angle delta (rad) and acceleration a (m/s^2); times as in
+    :class:`StateSeries`."""
     t: np.ndarray
     stamp: np.ndarray
     log_ns: np.ndarray
+    stamp_ns: np.ndarray
     delta: np.ndarray
     a: np.ndarray
 
@@ -188,6 +200,8 @@ def _path(msg, t: float) -> PathData:
 
 @dataclass
 class Run:
+    """A recorded run. Times are relative to the run's origin ``t0_ns`` (contract item 7): the
+    ``vehicle/start`` stamp when the bag has it, else the first ``vehicle/state`` stamp."""
     path: pathlib.Path
     t0_ns: int
     counts: dict
@@ -222,21 +236,44 @@ class Run:
         return _path(msg, (t - self.t0_ns) / NS)
 
 
+START = "vehicle/start"
+
+
+def run_origin(msgs: dict) -> int | None:
+    """The run's time origin [ns]: vehicle/start's stamp, else the first vehicle/state stamp."""
+    start = msgs.get(START) or []
+    if start:
+        return _stamp_ns(start[-1][1])
+    states = msgs.get(T.STATE) or []
+    if states:
+        return min(_stamp_ns(m.header) for _, m in states)
+    return None
+
+
 def load_run(bag_dir, *, require=(T.STATE, T.COMMAND)) -> Run:
-    """The run contract's topics as numpy arrays (see :class:`Run`)."""
+    """The run contract's topics as numpy arrays (see :class:`Run`), relative to the origin."""
     bag_dir = pathlib.Path(bag_dir)
     msgs = read_bag(bag_dir, require=require)
-    firsts = [items[0][0] for items in msgs.values() if items]
-    t0 = min(firsts) if firsts else 0
+    from .contract import bag_topic
+    present = list(msgs)
+    for name in (T.STATE, T.COMMAND, T.DIAGNOSTICS, T.FULL_PATH, START):  # contract names too
+        real = bag_topic(present, name)
+        if name not in msgs and real in msgs:
+            msgs[name] = msgs[real]
+    t0 = run_origin(msgs)
+    if t0 is None:
+        firsts = [items[0][0] for items in msgs.values() if items]
+        t0 = min(firsts) if firsts else 0
 
     def rel(ns_list):
         return (np.asarray(ns_list, dtype=np.int64) - t0) / NS
 
     st = msgs.get(T.STATE, [])
     log = [t for t, _ in st]
+    sns = [_stamp_ns(m.header) for _, m in st]
     state = StateSeries(
         t=rel(log), log_ns=np.asarray(log, dtype=np.int64),
-        stamp=np.array([_stamp_s(m.header) for _, m in st], dtype=float),
+        stamp=rel(sns), stamp_ns=np.asarray(sns, dtype=np.int64),
         vx=np.array([m.twist.twist.linear.x for _, m in st], dtype=float),
         vy=np.array([m.twist.twist.linear.y for _, m in st], dtype=float),
         yaw=np.array([_yaw(m.pose.pose.orientation) for _, m in st], dtype=float),
@@ -259,8 +296,9 @@ def load_run(bag_dir, *, require=(T.STATE, T.COMMAND)) -> Run:
         delta.append(get(T.STEERING_NAME, 0))
         acc.append(get(T.ACCEL_NAME, 1))
     log = [t for t, _ in cm]
-    command = CommandSeries(t=rel(log), log_ns=np.asarray(log, dtype=np.int64),
-                            stamp=np.array([_stamp_s(m.header) for _, m in cm], dtype=float),
+    cns = [_stamp_ns(m.header) for _, m in cm]
+    command = CommandSeries(t=rel(log), log_ns=np.asarray(log, dtype=np.int64), stamp=rel(cns),
+                            stamp_ns=np.asarray(cns, dtype=np.int64),
                             delta=np.array(delta, dtype=float), a=np.array(acc, dtype=float))
 
     diags = []

@@ -213,6 +213,17 @@ def validate_bag(bag_dir, *, expect_topics=(), decode: bool = True) -> Validatio
                             counts=counts, decoded=decoded[0])
 
 
+def expected_contract(bag_dir, mode: str = "auto", namespace: str | None = None) -> list[str]:
+    """The contract topics a bag of ``mode`` (auto: detected) must hold, in its namespace."""
+    from . import contract as C
+    md = md_mod.read(bag_dir)
+    names = [t.name for t in md.topics]
+    if mode == "auto":
+        mode = C.detect_mode(names, md.custom_data)
+    ns = C.find_namespace(names) if namespace is None else namespace
+    return C.contract_topics(mode, ns)
+
+
 def _schema_name(scan, channel) -> str:
     s = scan.schemas.get(channel.schema_id) if scan else None
     return s.name if s else "?"
