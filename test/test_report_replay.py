@@ -6,6 +6,7 @@ recorded command exactly (through a fresh controller node, and offline), and dam
 give one-line errors.
 """
 import json
+import os
 import shutil
 
 import pytest
@@ -20,6 +21,12 @@ NUMERIC = ("cross_track_rms_m", "cross_track_max_m", "position_rms_m", "position
            "heading_max_deg", "speed_rms_mps", "fitness", "qp_failures", "duration_s", "steps")
 
 
+def _domain() -> int:
+    """The session's own ROS domain (conftest): fixed ids were shared with other checkouts
+    running this file at the same time (cross-talk)."""
+    return int(os.environ["ROS_DOMAIN_ID"])
+
+
 @pytest.fixture(scope="module")
 def lockstep_bags(tmp_path_factory):
     from lpv_mpc_av.ros_run import run_closed_loop
@@ -28,7 +35,7 @@ def lockstep_bags(tmp_path_factory):
     for k, controller in enumerate(("lpv", "lti")):
         out = root / controller
         r = run_closed_loop(SCENARIO, thesis_preset(SCENARIO, controller), mode="lockstep", duration=DURATION,
-                            out_dir=out, bag_dir=out / "bag", domain_id=201 + k, weights=None, timeout_s=240)
+                            out_dir=out, bag_dir=out / "bag", domain_id=_domain(), weights=None, timeout_s=240)
         assert r["ok"], r.get("error")
         bags[controller] = out / "bag"
     return bags
@@ -66,7 +73,7 @@ def test_replay_check_reproduces_recorded_commands(lockstep_bags, capsys):
     bag = str(lockstep_bags["lpv"])
     assert cli.main(["replay-check", bag, "--offline"]) == 0
     assert "OK" in capsys.readouterr().out
-    assert cli.main(["replay-check", bag, "--domain-id", "203", "--rate", "4"]) == 0
+    assert cli.main(["replay-check", bag, "--domain-id", str(_domain())]) == 0  # lock-step: no rate
     out = capsys.readouterr().out
     assert "0 not answered" in out and "OK" in out
 
@@ -93,3 +100,20 @@ def test_damaged_bags_give_one_line_errors(lockstep_bags, tmp_path, capsys):
     assert len(err) == 1 and "lpv-mpc report: error:" in err[0] and "Traceback" not in err[0]
     assert cli.main(["report", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r")]) == 2
     assert "nowhere" in capsys.readouterr().err
+
+
+def test_repair_keeps_the_run_parameters(lockstep_bags, tmp_path, capsys):
+    """custom_data (scenario, controller parameters) lives in the MCAP too: a repaired bag,
+    even one whose metadata.yaml was lost, still replays OK with the run's parameters."""
+    from lpv_mpc_av.bag import metadata as md_mod
+    from lpv_mpc_av.bag.replay_check import CUSTOM_PARAMS_KEY, CUSTOM_SCENARIO_KEY
+    bag = tmp_path / "bag"
+    shutil.copytree(lockstep_bags["lpv"], bag)
+    before = md_mod.read(bag).custom_data
+    assert before[CUSTOM_SCENARIO_KEY] == SCENARIO and CUSTOM_PARAMS_KEY in before
+    (bag / "metadata.yaml").unlink()
+    assert cli.main(["bag", "repair", str(bag), "--rewrite", "always"]) == 0
+    assert md_mod.read(bag).custom_data == before
+    capsys.readouterr()
+    assert cli.main(["replay-check", str(bag), "--offline"]) == 0
+    assert "OK" in capsys.readouterr().out

@@ -1,9 +1,10 @@
 """``lpv-mpc replay-check DIR``: a regression check for any recorded run.
 
-Replays the bag's ``/vehicle/state`` and ``/reference/path`` (with ``/clock`` from bag time) into a
-fresh ``controller`` node in open loop — its command, prediction and diagnostics topics remapped
-under ``/replay`` — records what it answers, and compares each replayed command with the recorded
-command of the same state stamp. Prints the largest differences of steering angle and
+Replays the bag's ``vehicle/state`` and ``reference/path`` (with ``/clock`` = each state's stamp)
+into a fresh ``controller`` node in open loop, in lock-step — each state is sent only after the
+command for the previous one came back, with the reference window the recorded controller used —
+(its command, prediction and diagnostics topics remapped under ``/replay``), and compares each
+replayed command with the recorded command of the same state stamp. Prints the largest differences of steering angle and
 acceleration; exits 0 when every recorded command was answered within ``--tolerance``.
 
 A lock-step bag replays exactly (the controller sees the same states and windows in the same
@@ -77,6 +78,15 @@ def controller_params(bag_dir, params_file=None) -> dict:
     return bag_controller_params(bag_dir) or dict(load_ros_params(config_path("controller.yaml"), "controller"))
 
 
+def bag_origin_ns(bag_dir) -> int:
+    """The run's time origin (vehicle/start, else the first state stamp), for reporting."""
+    from .reader import START, read_bag, run_origin
+    try:
+        return run_origin(read_bag(bag_dir, [START, T.STATE])) or 0
+    except BagError:
+        return 0
+
+
 def recorded_commands(bag_dir) -> dict[int, np.ndarray]:
     """state stamp [ns] -> recorded (delta, a)."""
     from .reader import read_bag
@@ -93,124 +103,177 @@ def recorded_commands(bag_dir) -> dict[int, np.ndarray]:
     return out
 
 
-def compare(recorded: dict, replayed: dict, tolerance: float) -> dict:
+def compare(recorded: dict, replayed: dict, tolerance: float, origin_ns: int = 0) -> dict:
+    """Replayed vs recorded commands; times in the result are relative to ``origin_ns``."""
     common = sorted(set(recorded) & set(replayed))
     missing = sorted(set(recorded) - set(replayed))
     if common:
         d = np.array([np.abs(replayed[k] - recorded[k]) for k in common])
         worst = int(np.argmax(d.max(axis=1)))
         res = {"max_delta_diff": float(d[:, 0].max()), "max_accel_diff": float(d[:, 1].max()),
-               "worst_stamp_s": common[worst] / 1e9}
+               "worst_stamp_s": (common[worst] - origin_ns) / 1e9}
     else:
         res = {"max_delta_diff": float("nan"), "max_accel_diff": float("nan"), "worst_stamp_s": float("nan")}
     res.update(compared=len(common), recorded=len(recorded), missing=len(missing),
-               first_missing_s=missing[0] / 1e9 if missing else None, tolerance=tolerance)
+               first_missing_s=(missing[0] - origin_ns) / 1e9 if missing else None, tolerance=tolerance)
     res["ok"] = bool(common) and not missing and max(res["max_delta_diff"], res["max_accel_diff"]) <= tolerance
     return res
 
 
-# ------------------------------------------------------------------ offline (no ROS)
-def replay_offline(bag_dir, params: dict) -> dict[int, np.ndarray]:
-    """Feed the bag's states and reference windows to ControllerCore in log-time order."""
+# ------------------------------------------------------------------ the replay schedule
+def _abs(name: str) -> str:
+    return "/" + name.lstrip("/")
+
+
+def replay_schedule(bag_dir, params: dict):
+    """What the recorded controller saw, state by state: ``[(state_stamp_ns, state_msg,
+    state_cdr, window, window_cdr)]`` in log-time order, each unique state stamp once, with the
+    reference window it used: the latest one recorded before the state, or, when that does not
+    cover the horizon, the next one that does (a lock-step controller waits for it)."""
     from mcap.reader import make_reader
 
-    from lpv_mpc_av.msg_math import join_ns, quat_to_yaw
+    from lpv_mpc_av.msg_math import join_ns
     from lpv_mpc_av.params import controller_config_from_params
-    from lpv_mpc_controller.core import ControllerCore
+    from lpv_mpc_av.ros_conv import decode_path
 
+    from .contract import bag_topic
     from .reader import read_bag
     from .tools import find_mcap
     cfg = controller_config_from_params({k: v for k, v in params.items()})
-    core = ControllerCore(cfg)
     states = read_bag(bag_dir, [T.STATE])[T.STATE]
-    raw_paths = []
+    raw_states, raw_paths = [], []
     with open(find_mcap(bag_dir), "rb") as f:
-        for _schema, channel, message in make_reader(f).iter_messages(topics=[T.REFERENCE], log_time_order=True):
-            raw_paths.append((message.log_time, message.data))
-    from lpv_mpc_av.ros_conv import decode_path
-    paths = [(t, decode_path(raw)) for t, raw in raw_paths]
+        reader = make_reader(f)
+        names = [c.topic for c in reader.get_summary().channels.values()]
+        st_topic, ref_topic = bag_topic(names, T.STATE), bag_topic(names, T.REFERENCE)
+        for _schema, channel, message in reader.iter_messages(topics=[st_topic, ref_topic],
+                                                               log_time_order=True):
+            (raw_states if channel.topic == st_topic else raw_paths).append(
+                (message.log_time, bytes(message.data)))
+    paths = [(t, decode_path(raw), raw) for t, raw in raw_paths]
     cover_ns = (cfg.mpc.horizon + 1) * cfg.mpc.ts_ns
 
     def covers(w, t_ns):
         return len(w) >= 2 and int(w.t_ns[0]) <= t_ns and int(w.t_ns[-1]) >= t_ns + cover_ns
 
-    out, j, wp = {}, 0, None
-    last = None
-    for log_ns, m in states:
+    out, j, cur, last = [], 0, None, None
+    for (log_ns, m), (_t, raw_state) in zip(states, raw_states):
         while j < len(paths) and paths[j][0] <= log_ns:
-            wp = paths[j][1]
+            cur = paths[j]
             j += 1
         t_ns = join_ns(m.header.stamp.sec, m.header.stamp.nanosec)
         if t_ns == last:
             continue  # a re-sent state gets the same answer
-        if wp is None or not covers(wp, t_ns):
-            # lock-step: the node waited for the next window that covers its horizon
-            later = next((w for _, w in paths[j:] if covers(w, t_ns)), None)
-            wp = later if later is not None else wp
-        q, p, tw = m.pose.pose.orientation, m.pose.pose.position, m.twist.twist
-        x = np.array([tw.linear.x, tw.linear.y, quat_to_yaw(q.x, q.y, q.z, q.w), tw.angular.z, p.x, p.y])
-        out[t_ns] = core.compute(t_ns, x, wp).u.copy()
+        use = cur
+        if use is None or not covers(use[1], t_ns):
+            later = next((p for p in paths[j:] if covers(p[1], t_ns)), None)
+            use = later if later is not None else use
+        out.append((t_ns, m, raw_state, None if use is None else use[1],
+                    None if use is None else use[2]))
         last = t_ns
     return out
 
 
+# ------------------------------------------------------------------ offline (no ROS)
+def replay_offline(bag_dir, params: dict) -> dict[int, np.ndarray]:
+    """Feed the bag's states and reference windows to ControllerCore in log-time order."""
+    from lpv_mpc_av.msg_math import quat_to_yaw
+    from lpv_mpc_av.params import controller_config_from_params
+    from lpv_mpc_controller.core import ControllerCore
+    cfg = controller_config_from_params({k: v for k, v in params.items()})
+    core = ControllerCore(cfg)
+    out = {}
+    for t_ns, m, _raw, window, _wraw in replay_schedule(bag_dir, params):
+        q, p, tw = m.pose.pose.orientation, m.pose.pose.position, m.twist.twist
+        x = np.array([tw.linear.x, tw.linear.y, quat_to_yaw(q.x, q.y, q.z, q.w), tw.angular.z, p.x, p.y])
+        out[t_ns] = core.compute(t_ns, x, window).u.copy()
+    return out
+
+
 # ------------------------------------------------------------------ through ROS
-def replay_ros(bag_dir, params: dict, *, rate: float, timeout_s: float, domain_id: int | None,
-               log_dir: pathlib.Path) -> dict[int, np.ndarray]:
-    """Player -> fresh controller node -> listener; returns replayed commands by stamp."""
+def replay_ros(bag_dir, params: dict, *, timeout_s: float, domain_id: int | None,
+               log_dir: pathlib.Path, step_timeout_s: float = 30.0, rate=None) -> dict[int, np.ndarray]:
+    """Lock-step replay into a fresh controller node: for each recorded state, publish the
+    reference window it was answered with (when it changes; acknowledged), /clock = its stamp,
+    the state (recorded bytes), then wait for the command answering that stamp before the next.
+    Nothing is paced by wall time, so machine load cannot change the result. Returns the
+    replayed commands by state stamp (a state not answered within ``step_timeout_s`` is missing).
+    ``rate`` is accepted for compatibility and ignored."""
+    import os
+
     import rclpy
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from nav_msgs.msg import Odometry, Path
+    from rclpy.duration import Duration
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
     from lpv_mpc_av import procs
-    from lpv_mpc_av.msg_math import join_ns
+    from lpv_mpc_av.msg_math import join_ns, split_ns
 
+    schedule = replay_schedule(bag_dir, params)
     env = procs.ros_env(domain_id)
     params = dict(params)
     params.update(mode="lockstep", use_sim_time=True)
     pfile = log_dir / "replay_controller.yaml"
     pfile.write_text(yaml.safe_dump({"controller": {"ros__parameters": params}}, sort_keys=False))
-    n_states = len(recorded_commands(bag_dir))
     got: dict[int, np.ndarray] = {}
-    import os
     old = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "FASTDDS_DEFAULT_PROFILES_FILE", "RMW_IMPLEMENTATION")}
     os.environ.update({k: env[k] for k in old})
-    from rclpy.executors import SingleThreadedExecutor
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     node = rclpy.create_node("replay_check", context=ctx)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
+    reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    cmd_topic = "/replay" + _abs(T.COMMAND)
     sub = node.create_subscription(
-        JointState, "/replay" + T.COMMAND,
+        JointState, cmd_topic,
         lambda m: got.__setitem__(join_ns(m.header.stamp.sec, m.header.stamp.nanosec),
-                                  np.array(m.position[:2], dtype=float)),
-        QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))
+                                  np.array(m.position[:2], dtype=float)), reliable)
+    state_pub = node.create_publisher(Odometry, _abs(T.STATE), reliable)
+    path_pub = node.create_publisher(Path, _abs(T.REFERENCE), latched)
+    clock_pub = node.create_publisher(Clock, _abs(T.CLOCK), reliable)
     started = []
+    t_end = time.monotonic() + timeout_s
+
+    def spin_until(cond, seconds, proc=None):
+        limit = min(t_end, time.monotonic() + seconds)
+        while not cond():
+            if time.monotonic() > limit:
+                return False
+            executor.spin_once(timeout_sec=0.01)
+            if proc is not None and proc.popen.poll() is not None:
+                raise BagError(f"the controller exited with code {proc.popen.returncode}: see {proc.log_path}")
+        return True
+
     try:
         ctl = procs.start("controller", procs.python_module_cmd(
             "lpv_mpc_controller.node", "--ros-args", "--params-file", str(pfile),
-            "-r", f"{T.COMMAND}:=/replay{T.COMMAND}", "-r", f"{T.PREDICTED}:=/replay{T.PREDICTED}",
-            "-r", f"{T.DIAGNOSTICS}:=/replay{T.DIAGNOSTICS}"), env=env, log_dir=log_dir, timeout_s=timeout_s)
+            "-r", f"{_abs(T.COMMAND)}:={cmd_topic}", "-r", f"{_abs(T.PREDICTED)}:=/replay{_abs(T.PREDICTED)}",
+            "-r", f"{_abs(T.DIAGNOSTICS)}:=/replay{_abs(T.DIAGNOSTICS)}"), env=env, log_dir=log_dir,
+            timeout_s=timeout_s)
         started.append(ctl)
-        # wait until the controller subscribes to the state topic
-        t_end = time.monotonic() + 30
-        while time.monotonic() < t_end and node.count_publishers("/replay" + T.COMMAND) == 0:
-            executor.spin_once(timeout_sec=0.1)
-            if ctl.popen.poll() is not None:
-                raise BagError(f"the controller exited with code {ctl.popen.returncode}: see {ctl.log_path}")
-        player = procs.start("player", procs.python_module_cmd(
-            "lpv_mpc_av.bag.player_node", str(bag_dir), "--topics", T.STATE, T.REFERENCE, "--clock", "200",
-            "--rate", str(rate), "--wait-for-subscribers", "10", "--no-progress", "--qos-depth", "5000"),
-            env=env, log_dir=log_dir, timeout_s=timeout_s)
-        started.append(player)
-        while time.monotonic() < ctl.deadline:
-            executor.spin_once(timeout_sec=0.05)
-            if player.popen.poll() is not None:
-                # the last states are still on their way: drain for a moment
-                t_drain = time.monotonic() + 3.0
-                while time.monotonic() < t_drain and len(got) < n_states:
-                    executor.spin_once(timeout_sec=0.05)
+        # the controller is up when it subscribes the state and the path and its command reaches us
+        if not spin_until(lambda: state_pub.get_subscription_count() > 0 and
+                          path_pub.get_subscription_count() > 0 and sub.get_publisher_count() > 0,
+                          60.0, ctl):
+            raise BagError(f"the controller did not come up within 60 s: see {ctl.log_path}")
+        clock = Clock()
+        window = None
+        for t_ns, _m, raw_state, _w, wraw in schedule:
+            if wraw is not None and wraw is not window:
+                path_pub.publish(wraw)
+                path_pub.wait_for_all_acked(Duration(seconds=5))
+                window = wraw
+            clock.clock.sec, clock.clock.nanosec = split_ns(t_ns)
+            clock_pub.publish(clock)
+            state_pub.publish(raw_state)
+            spin_until(lambda: t_ns in got, step_timeout_s, ctl)
+            if time.monotonic() > t_end:
                 break
     finally:
         procs.stop_all(started)
@@ -230,7 +293,9 @@ def configure_parser(p):
     p.add_argument("bag", help="bag directory recorded from a run")
     p.add_argument("--params-file", default=None, help="controller parameters (default: from the bag, else config/controller.yaml)")
     p.add_argument("--tolerance", type=float, default=1e-9, help="largest accepted command difference")
-    p.add_argument("--rate", type=float, default=5.0, help="playback speed factor (default 5)")
+    p.add_argument("--rate", type=float, default=None,
+                   help="ignored (kept for old scripts): the replay is lock-step, each state waits "
+                        "for its command, so machine load cannot change the result")
     p.add_argument("--offline", action="store_true", help="no ROS: feed ControllerCore directly")
     p.add_argument("--domain-id", type=int, default=None)
     p.add_argument("--timeout", type=float, default=900.0, help="wall-clock limit [s]")
@@ -244,12 +309,12 @@ def run(args) -> int:
             replayed = replay_offline(args.bag, params)
         else:
             with tempfile.TemporaryDirectory(prefix="replay-check-") as tmp:
-                replayed = replay_ros(args.bag, params, rate=args.rate, timeout_s=args.timeout,
+                replayed = replay_ros(args.bag, params, timeout_s=args.timeout,
                                       domain_id=args.domain_id, log_dir=pathlib.Path(tmp))
     except BagError as exc:
         print(f"lpv-mpc replay-check: error: {exc}", file=sys.stderr)
         return 2
-    r = compare(recorded, replayed, args.tolerance)
+    r = compare(recorded, replayed, args.tolerance, bag_origin_ns(args.bag))
     print(f"replay-check {args.bag} ({'offline' if args.offline else 'through a controller node'}): "
           f"{r['compared']}/{r['recorded']} commands compared, {r['missing']} not answered; largest difference "
           f"steering {r['max_delta_diff']:.3g} rad, acceleration {r['max_accel_diff']:.3g} m/s^2 "
