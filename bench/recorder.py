@@ -5,7 +5,13 @@ ROS domain), publishes Odometry at --rate Hz of wall time for --duration s, and 
 recorder's CPU from /proc/<pid>/stat (utime + stime) over the publishing window.
 Prints: received vs published, loss, recorder CPU as % of one core (target: no loss, < 20 %).
 
+``--sigkill N``: instead, N times: record Odometry at --rate Hz (wall time), SIGKILL the recorder
+after --duration / 2 s, ``bag repair`` the bag, and print how much of the recording before the
+kill is lost (the kill time minus the last recovered state stamp, and in messages); the bound
+is the chunk duration (--chunk-duration, default 0.25 s) plus one writer period (20 ms).
+
     .venv/bin/python bench/recorder.py [--rate 1000] [--duration 15] [--executor events]
+    .venv/bin/python bench/recorder.py --sigkill 5 --rate 200 --duration 6 [--chunk-duration 0.25]
 """
 from __future__ import annotations
 
@@ -59,7 +65,12 @@ def main(argv=None) -> int:
     p.add_argument("--executor", choices=("events", "single", "multi"), default="events")
     p.add_argument("--domain", type=int, default=150 + os.getpid() % 50, help="ROS domain id")
     p.add_argument("--out", default=None, help="bag directory (default: a temporary one)")
+    p.add_argument("--sigkill", type=int, default=0, metavar="N",
+                   help="measure the loss after SIGKILL N times instead")
+    p.add_argument("--chunk-duration", type=float, default=0.25)
     args = p.parse_args(argv)
+    if args.sigkill:
+        return sigkill_loss(args)
 
     env = procs.ros_env(args.domain)
     env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
@@ -109,6 +120,57 @@ def main(argv=None) -> int:
     print("  result             " + ("OK" if ok else "NOT MET"))
     tmp.cleanup() if not args.out else None
     return 0 if ok else 1
+
+
+def sigkill_loss(args) -> int:
+    import signal
+    import statistics
+
+    from lpv_mpc_av.bag.reader import read_bag
+    from lpv_mpc_av.bag.tools import repair_bag
+    env = procs.ros_env(args.domain)
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    lost_s, lost_n = [], []
+    for i in range(args.sigkill):
+        with tempfile.TemporaryDirectory(prefix="bench_sigkill_") as tmp:
+            bag, logs = pathlib.Path(tmp) / "killed", pathlib.Path(tmp) / "logs"
+            rec = procs.start("recorder", procs.python_module_cmd(
+                "lpv_mpc_av.bag.recorder_node", "--output", bag, "--topics", "/vehicle/state",
+                "--executor", args.executor, "--chunk-duration", args.chunk_duration),
+                env=env, log_dir=logs, timeout_s=args.duration + 60, cwd=str(ROOT))
+            pub = None
+            try:
+                t_end = time.monotonic() + 20
+                while "recording to" not in rec.log_text() and time.monotonic() < t_end:
+                    time.sleep(0.05)
+                pub = procs.start("publisher", procs.python_module_cmd(
+                    "lpv_mpc_av.bag.synthetic", "--rate", args.rate, "--sim-duration", args.duration,
+                    "--speed", 1, "--slow-every", 0, "--no-full-path", "--no-start"),
+                    env=env, log_dir=logs, timeout_s=args.duration + 60, cwd=str(ROOT))
+                wait_json(pub, "started", 30)
+                w0 = time.monotonic()
+                time.sleep(args.duration / 2)
+                os.kill(rec.pid, signal.SIGKILL)
+                t_kill = time.monotonic() - w0  # sim time of the publisher (speed 1) at the kill
+                rec.wait(timeout=10)
+            finally:
+                if pub is not None:
+                    pub.stop()
+                rec.stop()
+            repair_bag(bag)
+            states = read_bag(bag, ["/vehicle/state"])["/vehicle/state"]
+            last = states[-1][1].header.stamp
+            last_s = last.sec + last.nanosec * 1e-9
+            lost_s.append(t_kill - last_s)
+            lost_n.append(int(t_kill * args.rate) + 1 - len(states))
+            print(f"  run {i + 1}: killed at {t_kill:.3f} s, last state recovered {last_s:.3f} s: "
+                  f"lost {t_kill - last_s:.3f} s ({lost_n[-1]} of {int(t_kill * args.rate) + 1} messages)")
+    print(f"recorder SIGKILL bench: Odometry at {args.rate:.0f} Hz, chunk duration "
+          f"{args.chunk_duration:g} s, executor {args.executor}, {args.sigkill} kills")
+    print(f"  lost after SIGKILL: median {statistics.median(lost_s):.3f} s, max {max(lost_s):.3f} s "
+          f"(max {max(lost_n)} messages); bound chunk duration + 0.02 s = {args.chunk_duration + 0.02:.2f} s "
+          "(+ the time from the publisher's send to the recorder's receive)")
+    return 0
 
 
 if __name__ == "__main__":

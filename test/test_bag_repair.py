@@ -211,7 +211,16 @@ def _bag_from(tmp: Path, mcap_bytes: bytes, metadata: str | None = None) -> Path
 
 
 def _entry_points(d: Path):
+    from lpv_mpc_av.bag.player_node import open_source
     from lpv_mpc_av.bag.reader import load_run, read_bag
+    from lpv_mpc_av.bag.tools import expected_contract
+
+    def play_source(skip):
+        src = open_source(d, skip)
+        src.close()
+    yield lambda: play_source(False)
+    yield lambda: play_source(True)
+    yield lambda: expected_contract(d)
     yield lambda: bag_info(d)
     yield lambda: validate_bag(d)
     yield lambda: read_bag(d)

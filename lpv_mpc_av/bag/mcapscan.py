@@ -34,6 +34,12 @@ _NAMES = {0x01: "Header", 0x02: "Footer", 0x03: "Schema", 0x04: "Channel", 0x05:
 _DATA_OPS = (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_MESSAGE_INDEX, OP_METADATA,
              0x09, OP_DATA_END)
 MAX_RECORD = 4 * 2**30
+try:
+    from mcap.exceptions import McapError as _McapError
+except ImportError:  # pragma: no cover
+    _McapError = ValueError
+# what the mcap record parsers raise on malformed bytes
+_PARSE = (ValueError, struct.error, UnicodeDecodeError, IndexError, EOFError, _McapError)
 _COMPRESSIONS = (b"", b"zstd", b"lz4")
 _FOOTER_LEN = 9 + 20
 
@@ -191,7 +197,7 @@ def _read_chunk(buf, pos: int, size: int, validate_crcs: bool, known_channels) -
                     raise ValueError(f"message on unknown channel {rec.channel_id}")
             else:
                 raise ValueError(f"{_NAMES.get(op, hex(op))} record inside a chunk")
-        except (struct.error, UnicodeDecodeError, IndexError, EOFError) as exc:
+        except _PARSE as exc:
             raise ValueError(f"undecodable {_NAMES.get(op, hex(op))} record in the chunk "
                              f"({exc or type(exc).__name__})") from None
         records.append((op, rec))
@@ -226,7 +232,7 @@ def _read_summary(buf, size: int, scan: McapScan) -> None:
                 c = Channel.read(_stream(body))
                 channels[c.id] = c
             p += 9 + length
-    except (ValueError, struct.error, UnicodeDecodeError, IndexError, EOFError):
+    except _PARSE:
         return
     scan.summary_read = True
     scan._summary = (schemas, channels)  # type: ignore[attr-defined]
@@ -344,7 +350,7 @@ class _Walker:
             if op == OP_METADATA:
                 rec = Metadata.read(_stream(body))
                 return rec
-        except (ValueError, struct.error, UnicodeDecodeError, IndexError, EOFError) as exc:
+        except _PARSE as exc:
             raise ValueError(f"undecodable {_NAMES.get(op, hex(op))} record "
                              f"({exc or type(exc).__name__})") from None
         return None
@@ -360,7 +366,7 @@ class _Walker:
             try:
                 _read_chunk(buf, p, size, True, None)
                 return True
-            except (ValueError, struct.error):
+            except _PARSE:
                 return False
         if length > size - p - 9:
             return False
@@ -460,8 +466,8 @@ class _Walker:
         scan = self.scan
         try:
             ch = _read_chunk(self.buf, pos, self.size, self.validate_crcs, None)
-        except (ValueError, struct.error) as exc:
-            reason = str(exc)
+        except _PARSE as exc:
+            reason = str(exc) or type(exc).__name__
             if self.strict:
                 self.fail(f"damaged chunk: {reason}", pos)
             end = pos + 9 + length
@@ -495,7 +501,7 @@ class _Walker:
         if op == OP_HEADER:
             try:
                 h = Header.read(_stream(body))
-            except (ValueError, struct.error, UnicodeDecodeError, IndexError, EOFError):
+            except _PARSE:
                 return None
             scan.profile, scan.library = h.profile, h.library
         elif op == OP_DATA_END:
@@ -543,7 +549,7 @@ class _Walker:
         scan.footer_seen = True
         try:
             footer = Footer.read(_stream(buf[pos + 9:pos + 9 + length]))
-        except (ValueError, struct.error, EOFError):
+        except _PARSE:
             self.fail("undecodable footer", pos)
             return True
         if self.validate_crcs and footer.summary_crc and footer.summary_start:
