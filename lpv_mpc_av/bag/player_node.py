@@ -365,6 +365,9 @@ def _run(args, rclpy_argv) -> int:
     source = open_source(args.bag, args.skip_damaged, log=get_logger("player"))
     try:
         present = {c.topic for c in source.connections}  # fail before ROS starts
+        if args.topics:  # run-contract names also in relative spelling (vehicle/state)
+            from .contract import bag_topic
+            args.topics = [t if t in present else bag_topic(present, t) for t in args.topics]
         missing = [t for t in (args.topics or []) if t not in present]
         if missing:
             raise MissingTopicsError(f"bag {args.bag} has no topic {', '.join(missing)} "
