@@ -166,7 +166,10 @@ def _read_chunk(buf, pos: int, size: int, validate_crcs: bool, known_channels) -
     end = rstart + rlen
     if end > size:
         raise ValueError("chunk data runs past the end of the file")
-    if t0 > t1 or usize > MAX_RECORD:
+    # an uncompressed size far beyond any compression ratio is damage (and must not make the
+    # decompressor allocate it)
+    if t0 > t1 or usize > MAX_RECORD or (compression and usize > max(2**20, 4096 * rlen)) \
+            or (not compression and usize != rlen):
         raise ValueError("implausible chunk header")
     data = _decompress(compression, buf[rstart:end], usize)
     if validate_crcs and crc != 0:

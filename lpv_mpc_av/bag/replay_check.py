@@ -34,7 +34,7 @@ CUSTOM_ABORTED_KEY = "lpv_mpc_av.aborted"
 
 
 def annotate_bag(bag_dir, *, scenario: str | None = None, controller_params: dict | None = None,
-                 aborted: str | None = None) -> None:
+                 aborted: str | None = None, mode: str | None = None) -> None:
     """Store the run's scenario, controller parameters and (if the plant stopped it early) why,
     in the bag's custom_data: metadata.yaml and the MCAP's closing rosbag2 record (so that
     ``bag repair`` and rosbag2 readers of the MCAP alone keep them)."""
@@ -46,6 +46,9 @@ def annotate_bag(bag_dir, *, scenario: str | None = None, controller_params: dic
         custom[CUSTOM_PARAMS_KEY] = yaml.safe_dump(controller_params, sort_keys=False)
     if aborted:
         custom[CUSTOM_ABORTED_KEY] = str(aborted)
+    if mode:  # lockstep | realtime: which topic contract the bag is checked against
+        from .contract import MODE_KEY
+        custom[MODE_KEY] = str(mode)
     update_custom_data(bag_dir, custom)
 
 
