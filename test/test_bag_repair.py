@@ -218,6 +218,11 @@ def _entry_points(d: Path):
     def play_source(skip):
         src = open_source(d, skip)
         src.close()
+    from lpv_mpc_av.bag.replay_check import recorded_commands, replay_schedule
+    from lpv_mpc_av.params import config_path, load_ros_params
+    params = dict(load_ros_params(config_path("controller.yaml"), "controller"))
+    yield lambda: recorded_commands(d)
+    yield lambda: replay_schedule(d, params)
     yield lambda: play_source(False)
     yield lambda: play_source(True)
     yield lambda: expected_contract(d)
@@ -227,6 +232,7 @@ def _entry_points(d: Path):
     yield lambda: load_run(d, require=())
     yield lambda: scan_mcap(next(d.glob("*.mcap")))
     yield lambda: repair_bag(d)
+    yield lambda: update_custom_data(d, {"k": "v"})
 
 
 def _only_bag_errors(d: Path) -> None:

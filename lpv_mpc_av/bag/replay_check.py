@@ -26,7 +26,7 @@ import numpy as np
 import yaml
 
 from . import topics as T
-from .errors import BagError
+from .errors import BagCorruptError, BagError
 
 CUSTOM_PARAMS_KEY = "lpv_mpc_av.controller_params"
 CUSTOM_SCENARIO_KEY = "lpv_mpc_av.scenario"
@@ -133,6 +133,9 @@ def replay_schedule(bag_dir, params: dict):
     state_cdr, window, window_cdr)]`` in log-time order, each unique state stamp once, with the
     reference window it used: the latest one recorded before the state, or, when that does not
     cover the horizon, the next one that does (a lock-step controller waits for it)."""
+    import struct
+
+    from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
     from lpv_mpc_av.msg_math import join_ns
@@ -145,15 +148,26 @@ def replay_schedule(bag_dir, params: dict):
     cfg = controller_config_from_params({k: v for k, v in params.items()})
     states = read_bag(bag_dir, [T.STATE])[T.STATE]
     raw_states, raw_paths = [], []
-    with open(find_mcap(bag_dir), "rb") as f:
-        reader = make_reader(f)
-        names = [c.topic for c in reader.get_summary().channels.values()]
-        st_topic, ref_topic = bag_topic(names, T.STATE), bag_topic(names, T.REFERENCE)
-        for _schema, channel, message in reader.iter_messages(topics=[st_topic, ref_topic],
-                                                               log_time_order=True):
-            (raw_states if channel.topic == st_topic else raw_paths).append(
-                (message.log_time, bytes(message.data)))
-    paths = [(t, decode_path(raw), raw) for t, raw in raw_paths]
+    try:
+        with open(find_mcap(bag_dir), "rb") as f:
+            reader = make_reader(f)
+            names = [c.topic for c in reader.get_summary().channels.values()]
+            st_topic, ref_topic = bag_topic(names, T.STATE), bag_topic(names, T.REFERENCE)
+            for _schema, channel, message in reader.iter_messages(topics=[st_topic, ref_topic],
+                                                                   log_time_order=True):
+                (raw_states if channel.topic == st_topic else raw_paths).append(
+                    (message.log_time, bytes(message.data)))
+    except (McapError, ValueError, EOFError, AttributeError, struct.error) as exc:
+        raise BagCorruptError(f"bag {bag_dir}: cannot be read ({exc or type(exc).__name__}); "
+                              "run `lpv-mpc bag validate`") from None
+    try:
+        paths = [(t, decode_path(raw), raw) for t, raw in raw_paths]
+    except ValueError as exc:  # ConversionError: a recorded path that is not a usable window
+        raise BagCorruptError(f"bag {bag_dir}: a recorded {T.REFERENCE} message is not a reference "
+                              f"window ({exc})") from None
+    if len(raw_states) != len(states):
+        raise BagCorruptError(f"bag {bag_dir}: {len(states)} states decoded but {len(raw_states)} "
+                              "read raw; run `lpv-mpc bag validate`")
     cover_ns = (cfg.mpc.horizon + 1) * cfg.mpc.ts_ns
 
     def covers(w, t_ns):
