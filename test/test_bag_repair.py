@@ -280,3 +280,32 @@ def test_random_metadata_yaml_gives_bag_errors_only(source, text):
         except BagError as exc:
             assert "\n" not in str(exc).strip()
         _only_bag_errors(d)
+
+
+def test_unchunked_file_resynchronises_on_the_next_message(tmp_path):
+    """rosbag2's `fastwrite` preset writes no chunks: damage to one message record loses that
+    message only."""
+    from mcap.writer import Writer
+    d = tmp_path / "flat"
+    d.mkdir()
+    mcap = d / "flat_0.mcap"
+    with open(mcap, "wb") as f:
+        w = Writer(f, use_chunking=False)
+        w.start(profile="ros2", library="test")
+        from lpv_mpc_av.bag.msgdefs import message_definition
+        sid = w.register_schema("std_msgs/msg/String", "ros2msg",
+                                message_definition("std_msgs/msg/String")[0].encode())
+        cid = w.register_channel("/s", "cdr", sid, {"offered_qos_profiles": ""})
+        offsets = []
+        for k in range(200):
+            offsets.append(f.tell())
+            w.add_message(cid, 10 + k, _cdr_string(f"message {k}"), 10 + k)
+        w.finish()
+    data = bytearray(mcap.read_bytes())
+    at = offsets[100]
+    data[at + 1:at + 9] = b"\x00\x00\x00\x00\x00\x00\x00\x7f"  # its length field
+    mcap.write_bytes(bytes(data))
+    rep = repair_bag(d)
+    got = _messages(mcap)
+    assert rep.messages == 199 and sum(got.values()) == 199
+    assert {m[1] for m in got} == {10 + k for k in range(200)} - {110}
