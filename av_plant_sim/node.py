@@ -1,7 +1,7 @@
 """The ``plant`` node: the simulated vehicle (:class:`av_plant_sim.vehicle.Plant`) on ROS 2.
 
 Publishes ``/vehicle/state`` (nav_msgs/Odometry) and, in lock-step, ``/clock``; subscribes
-``/control/command`` (sensor_msgs/JointState). Two modes (parameter ``mode``):
+``/control/command`` (sensor_msgs/JointState, or the ``command_type``'s message). Two modes (parameter ``mode``):
 
 - ``lockstep`` (default): the plant owns simulated time. It publishes /clock and the state for
   t_k, waits for the command stamped t_k, integrates one control period ``ts`` and publishes
@@ -24,6 +24,7 @@ import time
 
 from av_plant_sim.vehicle import Plant, PlantDomainError
 from lpv_mpc_av import params as P
+from lpv_mpc_av.commands import command_reader, command_type_spec
 from lpv_mpc_av.msg_math import NS_PER_S
 from lpv_mpc_av.sim import DEFAULT_SUBSTEPS
 from lpv_mpc_av.ros_params import EXIT_OK, ConfigError, Spec, declare, node_main, vehicle_specs
@@ -66,6 +67,7 @@ def specs() -> list[Spec]:
              True),
         Spec("frame_id", "map", "frame of the pose", read_only=True),
         Spec("child_frame_id", "base_link", "frame of the twist", read_only=True),
+        command_type_spec(),
     ]
     return s
 
@@ -126,7 +128,6 @@ def make_node(context, stop):
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from nav_msgs.msg import Odometry
     from rosgraph_msgs.msg import Clock as ClockMsg
-    from sensor_msgs.msg import JointState
 
     from lpv_mpc_av import ros_conv as C
 
@@ -168,7 +169,8 @@ def make_node(context, stop):
             self.state_buf = Odometry()
             reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
             self.state_pub = self.create_publisher(Odometry, C.STATE, reliable)
-            self.create_subscription(JointState, C.COMMAND, self.on_command, reliable)
+            cmd_type, self.read_command = command_reader(v["command_type"])
+            self.create_subscription(cmd_type, C.COMMAND, self.on_command, reliable)
             self.steady = Clock(clock_type=ClockType.STEADY_TIME)
             self.bad_commands = 0
             if self.mode == "lockstep":
@@ -246,7 +248,7 @@ def make_node(context, stop):
 
         def on_command(self, msg):
             try:
-                t_ns, u = C.command_from_msg(msg)
+                t_ns, u = self.read_command(msg)
             except C.ConversionError as exc:
                 self.bad_commands += 1
                 self.get_logger().warning(f"ignored command: {exc}", throttle_duration_sec=1.0)

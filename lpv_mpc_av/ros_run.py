@@ -96,13 +96,14 @@ def recorder_available() -> bool:
 def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", duration: float | None = None,
                     out_dir="out/run", bag_dir=None, domain_id: int | None = None, weights=None, *,
                     speed: float | None = None, timeout_s: float | None = None, substeps: int | None = None,
-                    quiet: bool = True) -> dict:
+                    quiet: bool = True, command_type: str | None = None) -> dict:
     """Run plant, reference and controller as processes in closed loop and return a summary dict.
 
     ``controller`` is a formulation name (lpv, lpv-thesis, ltv, lti, nmpc: config/controller.yaml with
     that formulation) or a params.ControllerConfig used as is. ``weights``: None keeps the
     config's, 'thesis' the thesis's PSO weights for the scenario, or a scenario name, a YAML file
-    (q_diag, r_diag) or a params.Weights.
+    (q_diag, r_diag) or a params.Weights. ``command_type`` (joint_state | ackermann | autoware) is
+    given to the controller and the plant when set (lpv_mpc_av.commands).
     Keys of the result: ok, error, scenario, controller, mode, duration_s, wall_s, realtime_factor,
     exit_codes, out_dir, logs, params_files, trajectory_csv, bag_dir, controller_config (the node's
     parameters), controller_summary (diagnostic counters), metrics (lpv_mpc_av.metrics.evaluate),
@@ -156,6 +157,8 @@ def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", dur
                        "start_time_ns": start_ns})
     if speed:
         plant_params["speed"] = ref_params["speed"] = float(speed)
+    if command_type is not None:
+        cparams["command_type"] = plant_params["command_type"] = str(command_type)
     files = {
         "plant": _write_params(pdir / "plant.yaml", "plant", plant_params),
         "reference": _write_params(pdir / "reference.yaml", "reference", ref_params),

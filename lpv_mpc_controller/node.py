@@ -1,7 +1,8 @@
 """The ``controller`` node: :class:`lpv_mpc_controller.core.ControllerCore` on ROS 2.
 
 Subscribes ``/vehicle/state`` (nav_msgs/Odometry) and ``/reference/path`` (nav_msgs/Path);
-publishes ``/control/command`` (sensor_msgs/JointState, stamped with the state it answers),
+publishes ``/control/command`` (sensor_msgs/JointState stamped with the state it answers, or the
+``command_type``'s message: docs/commands.md),
 ``/controller/predicted_path`` (the MPC's predicted horizon, pose i stamped t + i Ts) and
 ``/diagnostics`` (level and message of each step; solve / step times, QP iterations, active
 constraints, fallback / safe counts, QP failures, deadline misses, state-to-command latency).
@@ -26,6 +27,7 @@ import time
 
 import numpy as np
 
+from lpv_mpc_av.commands import CommandPublisher, command_type_spec
 from lpv_mpc_av.msg_math import NS_PER_S
 from lpv_mpc_av.ros_params import (Spec, controller_config, controller_specs, declare, node_main,
                                    weights_callback)
@@ -47,6 +49,7 @@ def node_specs() -> list[Spec]:
         Spec("publish_prediction", True, "publish /controller/predicted_path"),
         Spec("summary_json", "", "write the run's diagnostic counters here on shutdown ('' = no)", read_only=True),
         Spec("frame_id", "map", "frame of the predicted path", read_only=True),
+        command_type_spec(),
     ]
 
 
@@ -75,7 +78,6 @@ def make_node(context, stop):
     from rclpy.clock import Clock, ClockType
     from rclpy.parameter import Parameter
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import JointState
 
     from lpv_mpc_av import ros_conv as C
 
@@ -100,7 +102,7 @@ def make_node(context, stop):
             reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
             latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
-            self.cmd_pub = self.create_publisher(JointState, C.COMMAND, reliable)
+            self.cmd_pub = CommandPublisher(self, v["command_type"], C.COMMAND, reliable, C.BASE_FRAME)
             self.pred_pub = self.create_publisher(Path, C.PREDICTED, reliable)
             self.diag_pub = self.create_publisher(DiagnosticArray, C.DIAGNOSTICS, reliable)
             self.create_subscription(Odometry, C.STATE, self.on_state, reliable)
@@ -220,7 +222,8 @@ def make_node(context, stop):
             if u.shape != (2,) or not np.all(np.isfinite(u)):  # never a NaN on the wire
                 cmd = self.core.safe_command(f"controller produced a non-finite command {u}")
                 u = cmd.u
-            msg = C.command_msg(t_ns, u)
+            msg = self.cmd_pub.make(t_ns, u, cmd.result, x, t_ns if self.mode == "lockstep" else
+                                    self.get_clock().now().nanoseconds, self.ts_ns / NS_PER_S)
             self.cmd_pub.publish(msg)
             t_end = time.perf_counter()
             pub_ns = self.get_clock().now().nanoseconds
