@@ -14,7 +14,7 @@ venv: $(STAMP)
 
 # setup.py's data_files (ament index marker, package.xml, config/, launch/, the lib/lpv_mpc_av
 # launchers for `ros2 run`) are installed by install_data: an editable pip install skips them.
-DATA_FILES := $(wildcard resource/* config/*.yaml config/*.xml config/weights/*.yaml launch/*.py scripts/*)
+DATA_FILES := $(wildcard resource/* config/*.yaml config/*.xml config/weights/*.yaml launch/*.py scripts/* interfaces/*/* interfaces/*/msg/*)
 
 $(STAMP): setup.py setup.cfg requirements-ros.txt package.xml $(DATA_FILES)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,7 @@ $(STAMP): setup.py setup.cfg requirements-ros.txt package.xml $(DATA_FILES)
 	$(BIN)/python -m pip install -q -e '.[ros,test,dask]'
 	$(BIN)/python -c "import setuptools" 2>/dev/null || $(BIN)/python -m pip install -q setuptools
 	PYTHONWARNINGS=ignore $(BIN)/python setup.py -q install_data --install-dir=$(CURDIR)/$(VENV)
+	$(BIN)/python -m lpv_mpc_av.tools.build_interfaces $(CURDIR)/$(VENV)
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -28,6 +28,10 @@ data_files = [
     ("share/" + PACKAGE + "/config/weights", sorted(glob.glob("config/weights/*.yaml"))),
     ("share/" + PACKAGE + "/launch", sorted(glob.glob("launch/*.py"))),
 ]
+# the command types' interface definitions, for lpv_mpc_av.tools.build_interfaces (docs/commands.md)
+for _pkg in sorted(glob.glob("interfaces/*/")):
+    data_files.append(("share/" + PACKAGE + "/" + _pkg.rstrip("/"), sorted(f for f in glob.glob(_pkg + "*") if os.path.isfile(f))))
+    data_files.append(("share/" + PACKAGE + "/" + _pkg + "msg", sorted(glob.glob(_pkg + "msg/*.msg"))))
 # A pip install puts console scripts in <prefix>/bin; `ros2 run` looks in <prefix>/lib/<pkg>.
 # colcon's setup.cfg install_scripts already targets lib/<pkg>, so only add launchers for pip.
 if not os.environ.get("COLCON"):

@@ -37,3 +37,5 @@ controller:
     lr: 1.4
     mu: 0.02
     g: 9.81
+    # message type on control/command: joint_state | ackermann | autoware (docs/commands.md; read-only)
+    command_type: joint_state

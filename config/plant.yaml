@@ -10,3 +10,5 @@ plant:
     mu: 0.02
     g: 9.81
     substeps: 4                # RK4 substeps per control period: < 1e-7 m integration error (test_models)
+    # message type it takes on control/command: joint_state | ackermann | autoware (docs/commands.md)
+    command_type: joint_state
