@@ -318,6 +318,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/run", metavar="DIR", help="outputs and logs (default out/run)")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID or 42)")
     parser.add_argument("--timeout", type=float, default=None, help="give up after this many wall seconds")
+    from lpv_mpc_av.commands import COMMAND_TYPES
+    parser.add_argument("--command-type", default=None, choices=COMMAND_TYPES,
+                        help="message type on control/command, for controller and plant (default: the YAML's, "
+                        "joint_state; see docs/commands.md)")
 
 
 def run(args) -> int:
@@ -325,7 +329,8 @@ def run(args) -> int:
     try:
         cfg, _preset = build_config(args, args.controller)
         r = run_closed_loop(args.scenario, cfg, args.mode, args.duration, args.out, args.bag,
-                            args.domain_id, None, speed=args.speed, timeout_s=args.timeout, quiet=False)
+                            args.domain_id, None, speed=args.speed, timeout_s=args.timeout, quiet=False,
+                            command_type=args.command_type)
     except (RunError, P.ParameterError, FileNotFoundError) as exc:
         print(f"lpv-mpc run: error: {exc}", file=sys.stderr)
         return 2
