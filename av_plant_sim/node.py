@@ -169,7 +169,7 @@ def make_node(context, stop):
             self.state_buf = Odometry()
             reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
             self.state_pub = self.create_publisher(Odometry, C.STATE, reliable)
-            cmd_type, self.read_command = command_reader(v["command_type"])
+            cmd_type, self.read_command = command_reader(v["command_type"], self.vehicle)
             self.create_subscription(cmd_type, C.COMMAND, self.on_command, reliable)
             self.steady = Clock(clock_type=ClockType.STEADY_TIME)
             self.bad_commands = 0
@@ -248,7 +248,7 @@ def make_node(context, stop):
 
         def on_command(self, msg):
             try:
-                t_ns, u = self.read_command(msg)
+                t_ns, u = self.read_command(msg, self.plant.x)
             except C.ConversionError as exc:
                 self.bad_commands += 1
                 self.get_logger().warning(f"ignored command: {exc}", throttle_duration_sec=1.0)

@@ -50,10 +50,15 @@ def command_type_spec(read_only: bool = True):
 class PlannedCommand:
     """The values every command type is filled from, for the state stamped ``t_ns``.
 
-    delta, accel: the input applied from t_ns for one period Ts (zero-order hold) [rad, m/s^2];
-    delta_rate: the planned steering rate over that period, (delta_{k+1} - delta_k) / Ts [rad/s];
+    delta: steering angle applied from t_ns for one period Ts (zero-order hold) [rad];
+    accel_input: the model's longitudinal input a over that period [m/s^2] (what JointState
+      carries; the drive force per mass, which also overcomes rolling resistance and cornering
+      drag: Vx' = a - mu g - Fyf sin(delta) / m + psidot Vy);
+    accel: the net longitudinal acceleration dVx/dt that input gives at the answered state
+      [m/s^2] (what a vehicle's acceleration controller tracks: ackermann / autoware);
+    delta_rate: the planned steering rate over the period, (delta_{k+1} - delta_k) / Ts [rad/s];
     speed: the planned Vx at t_ns + Ts [m/s];
-    jerk: 0 (the model has no jerk; the plan's acceleration changes in steps) [m/s^3];
+    jerk: 0 (the model has no jerk) [m/s^3];
     planned: False when the values are the safe command's, not the MPC's (no plan).
     """
     t_ns: int
@@ -64,37 +69,62 @@ class PlannedCommand:
     speed: float
     jerk: float = 0.0
     planned: bool = True
+    accel_input: float = math.nan
 
 
-def _finite(v, default: float = 0.0) -> float:
-    v = float(v)
-    return v if math.isfinite(v) else default
+def _usable_state(x) -> bool:
+    try:
+        return len(x) >= 6 and all(math.isfinite(float(v)) for v in x[:6]) and float(x[0]) > 1e-3
+    except TypeError:
+        return False
 
 
-def planned_command(t_ns: int, u, result, x_meas, ts: float, prev: PlannedCommand | None = None) -> PlannedCommand:
+def net_acceleration(x, delta: float, a: float, vehicle) -> float:
+    """dVx/dt of the vehicle model at state x with input (delta, a). Without a usable state
+    (non-finite, Vx <= 0: the model is singular there) the straight-line value a - mu g."""
+    from av_plant_sim.vehicle import rhs
+    if _usable_state(x):
+        v = float(rhs(x, (delta, a), vehicle)[0])
+        if math.isfinite(v):
+            return v
+    return float(a) - vehicle.mu * vehicle.g
+
+
+def input_acceleration(x, delta: float, accel: float, vehicle) -> float:
+    """The model input a that gives the net acceleration ``accel`` at state x with steering
+    ``delta`` (the inverse of :func:`net_acceleration`; Vx' is affine in a)."""
+    return float(accel) - net_acceleration(x, delta, 0.0, vehicle)
+
+
+def planned_command(t_ns: int, u, result, x_meas, ts: float, vehicle,
+                    prev: PlannedCommand | None = None) -> PlannedCommand:
     """PlannedCommand of the command ``u`` = (delta, a) answering the state ``x_meas`` at ``t_ns``.
 
     With an MPC result: delta_rate from its input plan (u_plan[1] - u_plan[0]) / Ts, speed =
     its predicted Vx at the next step (x_pred[1, 0]). Without one (the safe command): delta_rate 0
-    (hold the angle), speed = measured Vx + a Ts, or, when the state is not finite, the previous
-    planned speed + a Ts; never below 0 and never NaN."""
-    delta, accel = float(u[0]), float(u[1])
+    (hold the angle), speed = measured Vx + accel Ts, or, when the state is not finite, the
+    previous planned speed + accel Ts; never below 0 and never NaN. ``vehicle``: the controller's
+    VehicleParams (for the net acceleration)."""
+    delta, a = float(u[0]), float(u[1])
+    accel = net_acceleration(x_meas, delta, a, vehicle)
     if result is not None and getattr(result, "u_plan", None) is not None and len(result.u_plan) >= 2 \
             and getattr(result, "x_pred", None) is not None and len(result.x_pred) >= 2:
         rate = (float(result.u_plan[1][0]) - float(result.u_plan[0][0])) / ts
         speed = float(result.x_pred[1][0])
         if math.isfinite(rate) and math.isfinite(speed):
-            return PlannedCommand(int(t_ns), ts, delta, accel, rate, speed)
+            return PlannedCommand(int(t_ns), ts, delta, accel, rate, speed, accel_input=a)
     vx = float(x_meas[0]) if x_meas is not None and len(x_meas) > 0 else math.nan
     if not math.isfinite(vx):
         vx = prev.speed if prev is not None else 0.0
-    return PlannedCommand(int(t_ns), ts, delta, accel, 0.0, max(0.0, vx + accel * ts), planned=False)
+    return PlannedCommand(int(t_ns), ts, delta, accel, 0.0, max(0.0, vx + accel * ts), planned=False,
+                          accel_input=a)
 
 
 def ackermann_fields(pc: PlannedCommand, frame_id: str = "base_link") -> dict:
     """ackermann_msgs/AckermannDriveStamped field values: header stamped with the answered state's
     stamp (as the JointState command), steering_angle = delta, steering_angle_velocity = the planned
-    rate (signed), speed = planned Vx at the next step, acceleration = a (signed), jerk = 0."""
+    rate (signed), speed = planned Vx at the next step, acceleration = the net dVx/dt (signed),
+    jerk = 0."""
     return {"stamp_ns": pc.t_ns, "frame_id": frame_id,
             "steering_angle": pc.delta, "steering_angle_velocity": pc.delta_rate,
             "speed": pc.speed, "acceleration": pc.accel, "jerk": pc.jerk}
@@ -205,8 +235,10 @@ class CommandPublisher:
     ``make(t_ns, u, result, x, now_ns)`` builds the message answering the state at ``t_ns``;
     ``publish(msg)`` sends it (also used to re-send the previous answer)."""
 
-    def __init__(self, node, command_type: str, topic: str, qos, frame_id: str = "base_link"):
+    def __init__(self, node, command_type: str, topic: str, qos, frame_id: str = "base_link", vehicle=None):
+        from lpv_mpc_av.params import VehicleParams
         self.command_type = command_type
+        self.vehicle = vehicle if vehicle is not None else VehicleParams()
         self.cls = message_class(command_type)   # ConfigError when the package is missing
         self.frame_id = frame_id
         self.pub = node.create_publisher(self.cls, topic, qos)
@@ -216,7 +248,7 @@ class CommandPublisher:
         if self.command_type == JOINT_STATE:
             from lpv_mpc_av.ros_conv import command_msg
             return command_msg(t_ns, u)
-        pc = planned_command(t_ns, u, result, x, ts, self.last)
+        pc = planned_command(t_ns, u, result, x, ts, self.vehicle, self.last)
         self.last = pc
         if self.command_type == ACKERMANN:
             return build_message(self.cls, ACKERMANN, ackermann_fields(pc, self.frame_id))
@@ -229,27 +261,32 @@ class CommandPublisher:
         return self.pub.get_subscription_count()
 
 
-def command_reader(command_type: str):
-    """(message class, read) for the plant: ``read(msg) -> (stamp ns, np.ndarray (delta, a))``;
-    raises ros_conv.ConversionError for an unusable message (malformed, non-finite)."""
+def command_reader(command_type: str, vehicle=None):
+    """(message class, read) for the plant: ``read(msg, x) -> (stamp ns, np.ndarray (delta, a))``
+    with a the model input that gives the message's net acceleration at the plant's state x
+    (``vehicle``: the plant's VehicleParams); raises ros_conv.ConversionError for an unusable
+    message (malformed, non-finite)."""
     import numpy as np
 
     from lpv_mpc_av import ros_conv as C
+    from lpv_mpc_av.params import VehicleParams
     cls = message_class(command_type)
     if command_type == JOINT_STATE:
-        return cls, C.command_from_msg
+        return cls, lambda msg, x=None: C.command_from_msg(msg)
+    p = vehicle if vehicle is not None else VehicleParams()
 
-    def read(msg):
+    def read(msg, x):
         try:
-            t_ns, u = input_of(message_fields(msg, command_type), command_type)
+            t_ns, (delta, accel) = input_of(message_fields(msg, command_type), command_type)
         except CommandError as exc:
             raise C.ConversionError(str(exc)) from None
-        return t_ns, np.array(u, dtype=float)
+        return t_ns, np.array([delta, input_acceleration(x, delta, accel, p)], dtype=float)
 
     return cls, read
 
 
 __all__ = ["JOINT_STATE", "ACKERMANN", "AUTOWARE", "COMMAND_TYPES", "MESSAGE_TYPES", "CommandError",
-           "PlannedCommand", "planned_command", "ackermann_fields", "autoware_fields", "input_of",
+           "PlannedCommand", "planned_command", "net_acceleration", "input_acceleration", "ackermann_fields",
+           "autoware_fields", "input_of",
            "message_class", "build_message", "message_fields", "CommandPublisher", "command_reader",
            "command_type_spec", "NS_PER_S"]

@@ -102,7 +102,8 @@ def make_node(context, stop):
             reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
             latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
-            self.cmd_pub = CommandPublisher(self, v["command_type"], C.COMMAND, reliable, C.BASE_FRAME)
+            self.cmd_pub = CommandPublisher(self, v["command_type"], C.COMMAND, reliable, C.BASE_FRAME,
+                                            self.cfg.vehicle)
             self.pred_pub = self.create_publisher(Path, C.PREDICTED, reliable)
             self.diag_pub = self.create_publisher(DiagnosticArray, C.DIAGNOSTICS, reliable)
             self.create_subscription(Odometry, C.STATE, self.on_state, reliable)

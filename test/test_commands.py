@@ -1,7 +1,8 @@
 """The command types' field values (lpv_mpc_av.commands), without ROS.
 
 - from a real MPC step: speed = the plan's predicted Vx at the next step, steering rate = the
-  plan's (delta_{k+1} - delta_k) / Ts, acceleration = the applied a, jerk 0;
+  plan's (delta_{k+1} - delta_k) / Ts, acceleration = the net dVx/dt the input a gives at the
+  state (the vehicle model's first row), jerk 0; the plant's inverse recovers a;
 - the safe command (no plan): rate 0, speed = Vx + a Ts, never NaN even for a NaN state;
 - each field dict reads back (what the plant applies) to the input that was sent; non-finite
   values are refused (hypothesis over arbitrary floats);
@@ -40,9 +41,17 @@ def test_planned_command_from_a_real_mpc_step():
     cmd, x = _mpc_command()
     res = cmd.result
     assert res is not None and res.solved
-    pc = K.planned_command(0, cmd.u, res, x, TS)
+    veh = P.VehicleParams()
+    pc = K.planned_command(0, cmd.u, res, x, TS, veh)
     assert pc.planned
-    assert pc.delta == cmd.u[0] and pc.accel == cmd.u[1]
+    assert pc.delta == cmd.u[0] and pc.accel_input == cmd.u[1]
+    # net acceleration: Vx' = a - mu g - Fyf sin(delta) / m + psidot Vy, written out here
+    fyf = veh.cornering_front * (cmd.u[0] - (x[1] + veh.lf * x[3]) / x[0])
+    want = cmd.u[1] - veh.mu * veh.g - fyf * math.sin(cmd.u[0]) / veh.mass + x[3] * x[1]
+    assert pc.accel == pytest.approx(want, rel=1e-12, abs=1e-15)
+    assert pc.accel != pytest.approx(pc.accel_input, abs=0.1)  # rolling resistance alone is 0.2
+    # the plant's inverse gives back the model input
+    assert K.input_acceleration(x, pc.delta, pc.accel, veh) == pytest.approx(cmd.u[1], abs=1e-12)
     assert pc.speed == res.x_pred[1, 0]
     assert pc.delta_rate == pytest.approx((res.u_plan[1, 0] - res.u_plan[0, 0]) / TS, abs=0)
     assert pc.delta_rate != 0.0            # off the path: the plan steers
@@ -55,20 +64,27 @@ def test_planned_command_from_a_real_mpc_step():
 
 def test_safe_command_values_are_finite():
     u = (0.1, -0.3)
-    pc = K.planned_command(5, u, None, [10.0, 0, 0, 0, 0, 0], TS)
-    assert not pc.planned and pc.delta_rate == 0.0 and pc.speed == pytest.approx(10.0 - 0.3 * TS)
+    veh = P.VehicleParams()
+    mug = veh.mu * veh.g
+    pc = K.planned_command(5, u, None, [10.0, 0, 0, 0, 0, 0], TS, veh)
+    assert not pc.planned and pc.delta_rate == 0.0
+    assert pc.accel == pytest.approx(-0.3 - mug - veh.cornering_front * 0.1 * math.sin(0.1) / veh.mass)
+    assert pc.speed == pytest.approx(10.0 + pc.accel * TS)
     prev = pc
-    pc = K.planned_command(6, u, None, [math.nan] * 6, TS, prev)
-    assert pc.speed == pytest.approx(max(0.0, prev.speed - 0.3 * TS))
-    pc = K.planned_command(7, (0.0, -1.0), None, [0.01, 0, 0, 0, 0, 0], TS)
+    pc = K.planned_command(6, u, None, [math.nan] * 6, TS, veh, prev)
+    assert pc.accel == pytest.approx(-0.3 - mug)        # no usable state: the straight-line value
+    assert pc.speed == pytest.approx(max(0.0, prev.speed + pc.accel * TS))
+    pc = K.planned_command(7, (0.0, -1.0), None, [0.01, 0, 0, 0, 0, 0], TS, veh)
     assert pc.speed == 0.0                  # never a negative speed
-    pc = K.planned_command(8, (0.0, 0.0), None, None, TS)
-    assert pc.speed == 0.0
+    pc = K.planned_command(8, (0.0, 0.0), None, None, TS, veh)
+    assert pc.speed == 0.0 and math.isfinite(pc.accel)
+    pc = K.planned_command(9, (0.0, 0.0), None, [0.0, 0, 0, 0, 0, 0], TS, veh)   # Vx = 0: singular model
+    assert math.isfinite(pc.accel)
 
 
 def test_field_dicts():
     cmd, x = _mpc_command()
-    pc = K.planned_command(123_000_000, cmd.u, cmd.result, x, TS)
+    pc = K.planned_command(123_000_000, cmd.u, cmd.result, x, TS, P.VehicleParams())
     a = K.ackermann_fields(pc, "base_link")
     assert a == {"stamp_ns": 123_000_000, "frame_id": "base_link", "steering_angle": pc.delta,
                  "steering_angle_velocity": pc.delta_rate, "speed": pc.speed, "acceleration": pc.accel,

@@ -3,10 +3,11 @@
 - a lock-step controller fed by a test-side node: each AckermannDriveStamped / Control it
   publishes carries, in float32, exactly what the same ControllerCore computes in this process
   for the same messages (steering angle, the plan's steering rate, the planned Vx at the next
-  step, acceleration, jerk 0; stamps = the answered state's);
+  step, the net acceleration dVx/dt of the vehicle model, jerk 0; stamps = the answered state's);
 - a real-time controller stamps Control as Autoware does: the node clock when it publishes;
-- closed loops with the type on both ends (controller and plant) equal ``simulate()`` up to the
-  float32 rounding of the command fields;
+- closed loops with the type on both ends (controller and plant; the plant converts the net
+  acceleration back to its model input at its own state) equal ``simulate()`` up to the float32
+  rounding of the command fields;
 - a missing message package: the node exits 2 with one log line naming the package.
 """
 import os
@@ -164,7 +165,10 @@ def test_lockstep_controller_sends_the_planned_values(tmp_path, command_type):
             cmd = core.compute(t, x, wp)
             assert not cmd.safe, cmd.message
             res = cmd.result                    # expected values straight from the plan
-            pc = K.PlannedCommand(t, CFG.mpc.ts, delta=cmd.u[0], accel=cmd.u[1],
+            veh = CFG.vehicle
+            fyf = veh.cornering_front * (cmd.u[0] - (x[1] + veh.lf * x[3]) / x[0])
+            accel = cmd.u[1] - veh.mu * veh.g - fyf * np.sin(cmd.u[0]) / veh.mass + x[3] * x[1]
+            pc = K.PlannedCommand(t, CFG.mpc.ts, delta=cmd.u[0], accel=accel,
                                   delta_rate=(res.u_plan[1, 0] - res.u_plan[0, 0]) / CFG.mpc.ts,
                                   speed=res.x_pred[1, 0])
             probe.state_pub.publish(state)
@@ -230,8 +234,10 @@ def test_closed_loop_with_the_type_on_both_ends(tmp_path, command_type):
     t_ns, states, inputs, aborted = read_trajectory(r["trajectory_csv"])
     sim = simulate(make_reference("parabola"), cfg, duration=10.0)
     assert not aborted and states.shape == sim.states.shape
-    # the plant applied float32 values (the message's fields), each the rounding of simulate()'s
-    assert np.array_equal(inputs, inputs.astype(np.float32).astype(float))
+    # the plant steered with the message's float32 field, and its a (from the net acceleration
+    # field, converted back at its own state) is simulate()'s to float32 rounding
+    assert np.array_equal(inputs[:, 0], inputs[:, 0].astype(np.float32).astype(float))
+    assert not np.array_equal(inputs[:, 1], sim.inputs[:, 1])
     err_x = float(np.max(np.abs(states - sim.states)))
     err_u = float(np.max(np.abs(inputs - sim.inputs)))
     print(f"{command_type}: max |state - simulate| = {err_x:.3g}, max |input - simulate| = {err_u:.3g}")
