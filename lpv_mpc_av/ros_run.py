@@ -181,6 +181,11 @@ def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", dur
                                               "--ready-file", str(ready))
             if sim:
                 rec_cmd.append("--use-sim-time")
+            if command_type is not None:  # subscribe control/command with its type from the start
+                from lpv_mpc_av.bag.topics import COMMAND
+                from lpv_mpc_av.commands import MESSAGE_TYPES
+                pkg, _mod, cls, _apt = MESSAGE_TYPES[command_type]
+                rec_cmd += ["--type", f"{COMMAND}={pkg}/msg/{cls}"]
             rec = procs.start("recorder", rec_cmd, env=env, log_dir=logs, timeout_s=timeout_s + 30)
             started.append(rec)
             # the recorder's subscriptions exist before any node publishes (nothing is missed)

@@ -7,7 +7,7 @@
 - a real-time controller stamps Control as Autoware does: the node clock when it publishes;
 - closed loops with the type on both ends (controller and plant; the plant converts the net
   acceleration back to its model input at its own state) equal ``simulate()`` up to the float32
-  rounding of the command fields;
+  rounding of the command fields; the recorder records every command with its type;
 - a missing message package: the node exits 2 with one log line naming the package.
 """
 import os
@@ -225,7 +225,8 @@ def test_realtime_autoware_stamp_is_the_publish_time(tmp_path):
 @pytest.mark.parametrize("command_type", TYPES)
 def test_closed_loop_with_the_type_on_both_ends(tmp_path, command_type):
     cfg = P.thesis_preset("parabola", "lpv")
-    r = run_closed_loop("parabola", cfg, "lockstep", 10.0, tmp_path, domain_id=domain(6 + TYPES.index(command_type)),
+    bag = tmp_path / "bag"
+    r = run_closed_loop("parabola", cfg, "lockstep", 10.0, tmp_path, bag, domain_id=domain(6 + TYPES.index(command_type)),
                         command_type=command_type)
     assert r["ok"], r["error"]
     assert r["controller_config"]["command_type"] == command_type
@@ -245,6 +246,14 @@ def test_closed_loop_with_the_type_on_both_ends(tmp_path, command_type):
     assert r["metrics"]["cross_track_max_m"] < 0.01
     s = r["controller_summary"]
     assert s["error"] == 0 and s["safe"] == 0
+    # the recorder subscribed control/command with the run's type: every command is in the bag
+    from lpv_mpc_av.bag.reader import read_bag
+    pkg, _mod, cls, _apt = K.MESSAGE_TYPES[command_type]
+    cmds = read_bag(bag, [C.COMMAND], require=(C.COMMAND,))[C.COMMAND]
+    assert all(m.__msgtype__ == f"{pkg}/msg/{cls}" for _t, m in cmds)
+    stamps = {C.stamp_ns(m.header.stamp if command_type == K.ACKERMANN else m.stamp) for _t, m in cmds}
+    # one per step (and maybe one for the final state, which the controller also answers)
+    assert set(int(v) for v in t_ns[:-1]) <= stamps <= set(int(v) for v in t_ns)
 
 
 def _hide(tmp_path, package: str) -> str:

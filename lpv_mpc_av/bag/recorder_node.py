@@ -61,6 +61,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--executor", choices=("events", "single", "multi"), default="events",
                         help="rclpy executor (default: events, the fastest)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing bag directory")
+    parser.add_argument("--type", action="append", default=[], metavar="TOPIC=TYPE",
+                        help="the message type a contract topic is published with, when not the contract's "
+                             "(e.g. /control/command=ackermann_msgs/msg/AckermannDriveStamped): subscribed "
+                             "with it at start-up")
     parser.add_argument("--ready-file", default=None, metavar="PATH",
                         help="write PATH once the start-up subscriptions exist (for scripts that start "
                              "the publishers after the recorder)")
@@ -71,8 +75,10 @@ class Recorder:
 
     WRITE_PERIOD_S = 0.02
 
-    def __init__(self, node, writer, *, topics, record_all, depth, discovery_period, ready_file=None):
+    def __init__(self, node, writer, *, topics, record_all, depth, discovery_period, ready_file=None,
+                 types=None):
         self.node = node
+        self.types = {**TOPIC_TYPES, **(types or {})}   # the contract's types, with --type overrides
         self.writer = writer
         self.topics = list(topics)
         self.record_all = record_all
@@ -111,7 +117,7 @@ class Recorder:
         from .rosutil import message_class
         from .topics import LATCHED
         for topic in self.topics:
-            msgtype = TOPIC_TYPES.get(topic)
+            msgtype = self.types.get(topic)
             if msgtype is None:
                 continue
             request = QosProfile(history="keep_last", depth=self.depth, reliability="reliable",
@@ -155,7 +161,7 @@ class Recorder:
                 self.failed.add(topic)
                 continue
             msgtype = types[0]
-            expected = TOPIC_TYPES.get(topic)
+            expected = self.types.get(topic)
             if expected and expected != msgtype and not self.record_all:
                 log.warning(f"{topic} is published as {msgtype}, the run contract says {expected}; "
                             "recording what is published")
@@ -307,7 +313,8 @@ def run(args, rclpy_argv=None) -> int:
                  f"{'all topics' if record_all else ' '.join(topics)}, "
                  f"{'sim' if sim else 'system'} time)")
         recorder = Recorder(node, writer, topics=topics, record_all=record_all, depth=depth,
-                            discovery_period=period, ready_file=args.ready_file)
+                            discovery_period=period, ready_file=args.ready_file,
+                            types=dict(t.split("=", 1) for t in args.type if "=" in t))
         executor = make_executor(args.executor, context)
         executor.add_node(node)
         t_stop = time.monotonic() + args.duration if args.duration else None
