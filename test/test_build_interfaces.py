@@ -72,7 +72,8 @@ def test_prefix_without_python_is_an_error(tmp_path):
 # ROS 2 (Jazzy and later) compares between publishers and subscribers of a topic.
 PUBLISHED_HASHES = {
     "ackermann_msgs/msg/AckermannDrive": "RIHS01_acf287a224a947dd1b0b87d6d76cdb73f497b0237b8fc73be2173b2ebbb82c99",
-    "ackermann_msgs/msg/AckermannDriveStamped": "RIHS01_48ca7612a08d3bb72744fd98b71b7cf2ea24c6ad50fa4e1aa0bbad963c90d8cf",
+    "ackermann_msgs/msg/AckermannDriveStamped":
+        "RIHS01_48ca7612a08d3bb72744fd98b71b7cf2ea24c6ad50fa4e1aa0bbad963c90d8cf",
     "autoware_control_msgs/msg/Lateral": "RIHS01_94d39634041a92db4e460dae93def564fbeb89142e9c64f9c2ed540a182935a1",
     "autoware_control_msgs/msg/Longitudinal":
         "RIHS01_4ac4a6b5085ee6bb12067b763568abbf68ec3f2baf64b49e1da360aa6413edc1",

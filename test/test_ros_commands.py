@@ -226,8 +226,8 @@ def test_realtime_autoware_stamp_is_the_publish_time(tmp_path):
 def test_closed_loop_with_the_type_on_both_ends(tmp_path, command_type):
     cfg = P.thesis_preset("parabola", "lpv")
     bag = tmp_path / "bag"
-    r = run_closed_loop("parabola", cfg, "lockstep", 10.0, tmp_path, bag, domain_id=domain(6 + TYPES.index(command_type)),
-                        command_type=command_type)
+    r = run_closed_loop("parabola", cfg, "lockstep", 10.0, tmp_path, bag,
+                        domain_id=domain(6 + TYPES.index(command_type)), command_type=command_type)
     assert r["ok"], r["error"]
     assert r["controller_config"]["command_type"] == command_type
     for name in ("plant", "controller"):

@@ -189,13 +189,27 @@ class Recorder:
                                 f"QoS or type was known")
             try:
                 cls = message_class(msgtype)
-                self._register(topic, msgtype, offers, str(infos[0].topic_type_hash))
             except (UnknownMessageTypeError, BagError) as exc:
                 log.error(f"not recording {topic}: {exc}")
                 self.failed.add(topic)
                 continue
-            self.subscriptions[topic] = self.node.create_subscription(
-                cls, topic, functools.partial(self._on_message, topic), request.to_rclpy(), raw=True)
+            try:
+                sub = self.node.create_subscription(
+                    cls, topic, functools.partial(self._on_message, topic), request.to_rclpy(), raw=True)
+            except Exception as exc:  # noqa: BLE001 - rclpy raises RCLError
+                # a start-up subscription of another type is destroyed only once this callback
+                # returns (rclpy defers it while the executor holds it): try again next period
+                log.warning(f"{topic}: cannot subscribe as {msgtype} yet ({exc}); retrying",
+                            throttle_duration_sec=1.0)
+                continue
+            try:
+                self._register(topic, msgtype, offers, str(infos[0].topic_type_hash))
+            except (UnknownMessageTypeError, BagError) as exc:
+                self.node.destroy_subscription(sub)
+                log.error(f"not recording {topic}: {exc}")
+                self.failed.add(topic)
+                continue
+            self.subscriptions[topic] = sub
             log.info(f"recording {topic} [{msgtype}] reliability={request.reliability} "
                      f"durability={request.durability} depth={request.depth}")
 
