@@ -38,6 +38,12 @@
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>
   <test_depend>iproute2</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <!-- command_type ackermann / autoware (docs/commands.md): imported only when selected, so not an
+       exec_depend; the tests use both. Without a ROS install lpv_mpc_av.tools.build_interfaces
+       builds them from interfaces/. -->
+  <test_depend>ackermann_msgs</test_depend>
+  <test_depend>autoware_control_msgs</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -286,3 +286,28 @@ def test_missing_message_package_is_a_configuration_error(tmp_path, node):
         assert f"command_type {t} needs the ROS interface package {pkg}" in errors[0], text
         assert "build_interfaces" in errors[0] and "apt install" in errors[0]
         assert "Traceback" not in text, text
+
+
+@pytest.mark.parametrize("command_type", TYPES)
+def test_plant_reads_messages_back(command_type):
+    """The plant's reader on real message objects: (delta, model input a at its state); a
+    non-finite field is a ConversionError (the plant ignores the command with a warning)."""
+    veh = P.VehicleParams()
+    x = np.array([12.0, 0.1, 0.3, 0.05, 1.0, 2.0])
+    u = (0.02, 0.4)
+    pc = K.planned_command(7 * 10**9, u, None, x, 0.05, veh)
+    cls = K.message_class(command_type)
+    values = K.ackermann_fields(pc) if command_type == K.ACKERMANN else K.autoware_fields(pc, pc.t_ns)
+    msg = K.build_message(cls, command_type, values)
+    _cls, read = K.command_reader(command_type, veh)
+    t_ns, got = read(msg, x)
+    assert t_ns == 7 * 10**9
+    # (in-process message objects hold the float64; the float32 rounding happens on the wire)
+    assert got[0] == pytest.approx(u[0], abs=1e-8)
+    assert got[1] == pytest.approx(u[1], abs=1e-9)    # the net acceleration, inverted at x
+    if command_type == K.ACKERMANN:
+        msg.drive.acceleration = float("nan")
+    else:
+        msg.lateral.steering_tire_angle = float("inf")
+    with pytest.raises(C.ConversionError, match="not finite"):
+        read(msg, x)
