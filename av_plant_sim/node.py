@@ -1,7 +1,8 @@
 """The ``plant`` node: the simulated vehicle (:class:`av_plant_sim.vehicle.Plant`) on ROS 2.
 
 Publishes ``/vehicle/state`` (nav_msgs/Odometry) and, in lock-step, ``/clock``; subscribes
-``/control/command`` (sensor_msgs/JointState, or the ``command_type``'s message). Two modes (parameter ``mode``):
+``/control/command`` (sensor_msgs/JointState, or the ``command_type``'s message: docs/commands.md).
+Two modes (parameter ``mode``):
 
 - ``lockstep`` (default): the plant owns simulated time. It publishes /clock and the state for
   t_k, waits for the command stamped t_k, integrates one control period ``ts`` and publishes

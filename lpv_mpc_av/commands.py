@@ -18,7 +18,7 @@ import importlib
 import math
 from dataclasses import dataclass
 
-from lpv_mpc_av.msg_math import NS_PER_S, join_ns, split_ns
+from lpv_mpc_av.msg_math import join_ns, split_ns
 
 JOINT_STATE, ACKERMANN, AUTOWARE = "joint_state", "ackermann", "autoware"
 COMMAND_TYPES = (JOINT_STATE, ACKERMANN, AUTOWARE)
@@ -289,4 +289,4 @@ __all__ = ["JOINT_STATE", "ACKERMANN", "AUTOWARE", "COMMAND_TYPES", "MESSAGE_TYP
            "PlannedCommand", "planned_command", "net_acceleration", "input_acceleration", "ackermann_fields",
            "autoware_fields", "input_of",
            "message_class", "build_message", "message_fields", "CommandPublisher", "command_reader",
-           "command_type_spec", "NS_PER_S"]
+           "command_type_spec"]
