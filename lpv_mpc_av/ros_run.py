@@ -96,13 +96,14 @@ def recorder_available() -> bool:
 def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", duration: float | None = None,
                     out_dir="out/run", bag_dir=None, domain_id: int | None = None, weights=None, *,
                     speed: float | None = None, timeout_s: float | None = None, substeps: int | None = None,
-                    quiet: bool = True) -> dict:
+                    quiet: bool = True, command_type: str | None = None) -> dict:
     """Run plant, reference and controller as processes in closed loop and return a summary dict.
 
     ``controller`` is a formulation name (lpv, lpv-thesis, ltv, lti, nmpc: config/controller.yaml with
     that formulation) or a params.ControllerConfig used as is. ``weights``: None keeps the
     config's, 'thesis' the thesis's PSO weights for the scenario, or a scenario name, a YAML file
-    (q_diag, r_diag) or a params.Weights.
+    (q_diag, r_diag) or a params.Weights. ``command_type`` (joint_state | ackermann | autoware) is
+    given to the controller and the plant when set (lpv_mpc_av.commands).
     Keys of the result: ok, error, scenario, controller, mode, duration_s, wall_s, realtime_factor,
     exit_codes, out_dir, logs, params_files, trajectory_csv, bag_dir, controller_config (the node's
     parameters), controller_summary (diagnostic counters), metrics (lpv_mpc_av.metrics.evaluate),
@@ -156,6 +157,8 @@ def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", dur
                        "start_time_ns": start_ns})
     if speed:
         plant_params["speed"] = ref_params["speed"] = float(speed)
+    if command_type is not None:
+        cparams["command_type"] = plant_params["command_type"] = str(command_type)
     files = {
         "plant": _write_params(pdir / "plant.yaml", "plant", plant_params),
         "reference": _write_params(pdir / "reference.yaml", "reference", ref_params),
@@ -178,6 +181,11 @@ def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", dur
                                               "--ready-file", str(ready))
             if sim:
                 rec_cmd.append("--use-sim-time")
+            if command_type is not None:  # subscribe control/command with its type from the start
+                from lpv_mpc_av.bag.topics import COMMAND
+                from lpv_mpc_av.commands import MESSAGE_TYPES
+                pkg, _mod, cls, _apt = MESSAGE_TYPES[command_type]
+                rec_cmd += ["--type", f"{COMMAND}={pkg}/msg/{cls}"]
             rec = procs.start("recorder", rec_cmd, env=env, log_dir=logs, timeout_s=timeout_s + 30)
             started.append(rec)
             # the recorder's subscriptions exist before any node publishes (nothing is missed)
@@ -315,6 +323,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/run", metavar="DIR", help="outputs and logs (default out/run)")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID or 42)")
     parser.add_argument("--timeout", type=float, default=None, help="give up after this many wall seconds")
+    from lpv_mpc_av.commands import COMMAND_TYPES
+    parser.add_argument("--command-type", default=None, choices=COMMAND_TYPES,
+                        help="message type on control/command, for controller and plant (default: the YAML's, "
+                        "joint_state; see docs/commands.md)")
 
 
 def run(args) -> int:
@@ -322,7 +334,8 @@ def run(args) -> int:
     try:
         cfg, _preset = build_config(args, args.controller)
         r = run_closed_loop(args.scenario, cfg, args.mode, args.duration, args.out, args.bag,
-                            args.domain_id, None, speed=args.speed, timeout_s=args.timeout, quiet=False)
+                            args.domain_id, None, speed=args.speed, timeout_s=args.timeout, quiet=False,
+                            command_type=args.command_type)
     except (RunError, P.ParameterError, FileNotFoundError) as exc:
         print(f"lpv-mpc run: error: {exc}", file=sys.stderr)
         return 2

@@ -100,6 +100,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                              "message info (SystemError), so with it publish_time = log time; "
                              "single/multi store the publisher's source timestamp")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing bag directory")
+    parser.add_argument("--type", action="append", default=[], metavar="TOPIC=TYPE",
+                        help="the message type a contract topic is published with, when not the contract's "
+                             "(e.g. /control/command=ackermann_msgs/msg/AckermannDriveStamped): subscribed "
+                             "with it at start-up")
     parser.add_argument("--ready-file", default=None, metavar="PATH",
                         help="write PATH once the start-up subscriptions exist (for scripts that start "
                              "the publishers after the recorder)")
@@ -112,13 +116,14 @@ class RecorderNode(Node):
 
     def __init__(self, writer, *, topics=None, record_all=False, depth=DEFAULT_DEPTH,
                  discovery_period=0.2, ready_file=None, message_info=True, context=None,
-                 parameter_overrides=None):
+                 parameter_overrides=None, type_overrides=None):
         super().__init__("recorder", context=context, parameter_overrides=parameter_overrides or [])
         node = self
         self.node = self
         self.writer = writer
         types = contract_types()
-        self.contract = {self.resolve(n): t for n, t in types.items()}
+        # the contract's types, with --type overrides (a command type other than JointState)
+        self.contract = {self.resolve(n): t for n, t in {**types, **(type_overrides or {})}.items()}
         self.latched = {self.resolve(n) for n in RECORD_LATCHED}
         self.topics = [self.resolve(t) for t in (topics if topics is not None else types)]
         self.record_all = record_all
@@ -242,12 +247,26 @@ class RecorderNode(Node):
                                 f"QoS or type was known")
             try:
                 cls = message_class(msgtype)
-                self._register(topic, msgtype, offers, str(infos[0].topic_type_hash))
             except (UnknownMessageTypeError, BagError) as exc:
                 log.error(f"not recording {topic}: {exc}")
                 self.failed.add(topic)
                 continue
-            self.subs[topic] = self._subscribe(cls, topic, request.to_rclpy())
+            try:
+                sub = self._subscribe(cls, topic, request.to_rclpy())
+            except Exception as exc:  # noqa: BLE001 - rclpy raises RCLError
+                # a start-up subscription of another type is destroyed only once this callback
+                # returns (rclpy defers it while the executor holds it): try again next period
+                log.warning(f"{topic}: cannot subscribe as {msgtype} yet ({exc}); retrying",
+                            throttle_duration_sec=1.0)
+                continue
+            try:
+                self._register(topic, msgtype, offers, str(infos[0].topic_type_hash))
+            except (UnknownMessageTypeError, BagError) as exc:
+                self.node.destroy_subscription(sub)
+                log.error(f"not recording {topic}: {exc}")
+                self.failed.add(topic)
+                continue
+            self.subs[topic] = sub
             log.info(f"recording {topic} [{msgtype}] reliability={request.reliability} "
                      f"durability={request.durability} depth={request.depth}")
 
@@ -383,7 +402,8 @@ def run(args, rclpy_argv=None) -> int:
         recorder = RecorderNode(writer, topics=topics, record_all=record_all, depth=depth,
                                 discovery_period=period, ready_file=args.ready_file,
                                 message_info=not events, context=context,
-                                parameter_overrides=overrides)
+                                parameter_overrides=overrides,
+                                type_overrides=dict(t.split("=", 1) for t in args.type if "=" in t))
         log = recorder.get_logger()
         log.info(f"recording to {output} (metadata v{version}, "
                  f"{'all topics' if record_all else ' '.join(recorder.topics)}, "
