@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from lpv_mpc_av.params import VehicleParams
+from lpv_mpc_controller import model
 
 
 class PlantDomainError(RuntimeError):
@@ -19,56 +20,18 @@ class PlantDomainError(RuntimeError):
 
 
 def rhs(x, u, p: VehicleParams) -> tuple:
-    """Continuous dynamics f(x, u) of SPEC.md, as plain floats (fast for a single state)."""
-    vx, vy, psi, r = x[0], x[1], x[2], x[3]
-    delta, a = u[0], u[1]
-    sd, cd = math.sin(delta), math.cos(delta)
-    fyf = p.cornering_front * (delta - (vy + p.lf * r) / vx)
-    fyr = -p.cornering_rear * (vy - p.lr * r) / vx
-    cp, sp = math.cos(psi), math.sin(psi)
-    return (
-        a - p.mu * p.g - fyf * sd / p.mass + r * vy,
-        (fyr + fyf * cd) / p.mass - r * vx,
-        r,
-        (p.lf * fyf * cd - p.lr * fyr) / p.inertia_z,
-        vx * cp - vy * sp,
-        vx * sp + vy * cp,
-    )
+    """Continuous dynamics f(x, u) of SPEC.md (:func:`lpv_mpc_controller.model.rhs`), as plain floats."""
+    return model.rhs(float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(u[0]), float(u[1]),
+                     model.params_tuple(p))
 
 
 def rk4_step(x, u, dt: float, p: VehicleParams, substeps: int = 1) -> tuple:
     """Integrate ``substeps`` classical RK4 steps of size dt/substeps with u held (ZOH).
 
-    Written out on plain floats (the closed loop calls it 2,800 times per U-shape run); the
-    arithmetic is exactly that of :func:`rhs`."""
-    h = dt / substeps
-    h2, h6 = 0.5 * h, h / 6.0
-    delta, a = float(u[0]), float(u[1])
-    m, iz, cf, cr, lf, lr = p.mass, p.inertia_z, p.cornering_front, p.cornering_rear, p.lf, p.lr
-    sd, cd = math.sin(delta), math.cos(delta)
-    mug = p.mu * p.g
-    sin, cos = math.sin, math.cos
-
-    def f(vx, vy, psi, r):
-        fyf = cf * (delta - (vy + lf * r) / vx)
-        fyr = -cr * (vy - lr * r) / vx
-        cp, sp = cos(psi), sin(psi)
-        return (a - mug - fyf * sd / m + r * vy, (fyr + fyf * cd) / m - r * vx, r,
-                (lf * fyf * cd - lr * fyr) / iz, vx * cp - vy * sp, vx * sp + vy * cp)
-
-    x0, x1, x2, x3, x4, x5 = (float(v) for v in x)
-    for _ in range(substeps):
-        k1 = f(x0, x1, x2, x3)
-        k2 = f(x0 + h2 * k1[0], x1 + h2 * k1[1], x2 + h2 * k1[2], x3 + h2 * k1[3])
-        k3 = f(x0 + h2 * k2[0], x1 + h2 * k2[1], x2 + h2 * k2[2], x3 + h2 * k2[3])
-        k4 = f(x0 + h * k3[0], x1 + h * k3[1], x2 + h * k3[2], x3 + h * k3[3])
-        x0 += h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-        x1 += h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-        x2 += h6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
-        x3 += h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
-        x4 += h6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
-        x5 += h6 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
-    return (x0, x1, x2, x3, x4, x5)
+    :func:`lpv_mpc_controller.model.rk4`, compiled where numba is present (the closed loop calls
+    it 2,800 times per U-shape run)."""
+    return model.rk4(float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]), float(x[5]),
+                     float(u[0]), float(u[1]), float(dt), int(substeps), model.params_tuple(p))
 
 
 class Plant:

@@ -14,7 +14,10 @@ do the same arithmetic in two compiled calls per QP:
   CSC value arrays;
 - :func:`finish`: increments, input plan, predicted states and slacks from the QP solution;
 - :func:`ltv_model` and :func:`rollout`: the Jacobian linearisation of ``ltv`` and the nonlinear
-  rollout plus re-linearisation of ``nmpc`` (same expressions as prediction.jacobians).
+  rollout plus re-linearisation of ``nmpc``.
+
+The vehicle model is not written here: the kernels call :mod:`lpv_mpc_controller.model`'s
+compiled functions (rhs, lpv, heading, jacobian), the model's one definition.
 
 All persistent arrays live in one float workspace and one int workspace (:class:`Workspace`);
 the MPC holds named numpy views into them, so a kernel call unboxes a handful of arguments
@@ -31,6 +34,8 @@ from __future__ import annotations
 import os
 
 import numpy as np
+
+from lpv_mpc_controller import model
 
 try:  # pragma: no cover - which branch runs depends on the machine
     if os.environ.get("LPV_MPC_KERNELS", "numba") == "numpy":
@@ -130,7 +135,7 @@ def _lpv_model(ws, wi, x0, u_prev, prev_x, prev_u, has_prev, heading):
     su = ws[o[F_SU]:o[F_SU + 1]].reshape((N, 2))
     vp = ws[o[F_VP]:o[F_VP + 1]]
     ts, vx_min = ws[o[F_LIM] + 6], ws[o[F_LIM]]
-    m_, iz, cf, cr, lf, lr, mug = vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6]
+    P = (vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6])
     for i in range(N):
         # scheduling: the previous prediction shifted by one step; the first point is the state
         if has_prev and i > 0:
@@ -149,33 +154,29 @@ def _lpv_model(ws, wi, x0, u_prev, prev_x, prev_u, has_prev, heading):
         if sx[i, 0] < vx_min:
             sx[i, 0] = vx_min
         vx, vy, psi, d = sx[i, 0], sx[i, 1], sx[i, 2], su[i, 0]
-        sd, cd = np.sin(d), np.cos(d)
-        cp, sn = np.cos(psi), np.sin(psi)
-        ivx = ts / vx
-        # Ad = I + Ts A(sched): the same expressions as MPC._lpv_model_numpy
-        A[i, 0, 0] = 1.0 - mug * ivx
-        a01 = (cf / m_) * sd * ivx
+        # Ad = I + Ts A(sched), Bd = Ts B(sched): model.lpv's entries scaled by Ts
+        (a00, a01, a03, a11, a13, a31, a33, a40, a41, a50, a51,
+         b00, b10, b30) = model.lpv(vx, vy, psi, d, P, ts)
+        A[i, 0, 0] = 1.0 + a00
         A[i, 0, 1] = a01
-        A[i, 0, 3] = lf * a01 + ts * vy
-        A[i, 1, 1] = 1.0 - (cr + cf * cd) * (ivx / m_)
-        t = (cr * lr - cf * lf * cd) * ivx
-        A[i, 1, 3] = t / m_ - ts * vx
-        A[i, 3, 1] = t / iz
-        A[i, 3, 3] = 1.0 - (cf * lf * lf * cd + cr * lr * lr) * (ivx / iz)
-        A[i, 4, 0] = ts * cp
-        A[i, 4, 1] = -(ts * sn)
-        A[i, 5, 0] = ts * sn
-        A[i, 5, 1] = ts * cp
+        A[i, 0, 3] = a03
+        A[i, 1, 1] = 1.0 + a11
+        A[i, 1, 3] = a13
+        A[i, 3, 1] = a31
+        A[i, 3, 3] = 1.0 + a33
+        A[i, 4, 0] = a40
+        A[i, 4, 1] = a41
+        A[i, 5, 0] = a50
+        A[i, 5, 1] = a51
         if heading:
-            h4 = -vx * sn - vy * cp          # d X'/d psi
-            h5 = vx * cp - vy * sn           # d Y'/d psi
+            h4, h5 = model.heading(vx, vy, psi)  # d X'/d psi, d Y'/d psi
             cvec[i, 4] = -ts * h4 * psi
             cvec[i, 5] = -ts * h5 * psi
             A[i, 4, 2] = h4 * ts
             A[i, 5, 2] = h5 * ts
-        B[i, 0, 0] = -(ts * cf / m_) * sd
-        B[i, 1, 0] = (ts * cf / m_) * cd
-        B[i, 3, 0] = (ts * cf * lf / iz) * cd
+        B[i, 0, 0] = b00
+        B[i, 1, 0] = b10
+        B[i, 3, 0] = b30
 
 
 @_jit
@@ -396,7 +397,7 @@ def finish(ws, wi, z, u_prev, out):
 def _linearise_point(ws, wi, i, vx, vy, psi, r, d, a, xa, clamp_affine):
     """Row i of (Ad, Bd, c): Ad = I + Ts df/dx, Bd = Ts df/du at (x, u) with Vx clamped to
     vx_min, c = Ts (f - df/dx xa - df/du u) (xa: the state itself, clamped when clamp_affine).
-    Same expressions as prediction.jacobians and av_plant_sim.vehicle.rhs."""
+    f and df/dx, df/du from model.rhs and model.jacobian."""
     N, Nc, nz, m, nP, nA, r_delta, b = _dims(wi)
     o = _foff(wi)
     A = ws[o[F_A]:o[F_A + 1]].reshape((N, 6, 6))
@@ -404,49 +405,31 @@ def _linearise_point(ws, wi, i, vx, vy, psi, r, d, a, xa, clamp_affine):
     cvec = ws[o[F_CVEC]:o[F_CVEC + 1]].reshape((N, 6))
     vp = ws[o[F_VP]:o[F_VP + 1]]
     ts, vx_min = ws[o[F_LIM] + 6], ws[o[F_LIM]]
-    m_, iz, cf, cr, lf, lr, mug = vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6]
+    P = (vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6])
     vxl = vx if vx >= vx_min else vx_min
-    sd, cd = np.sin(d), np.cos(d)
-    ivx = 1.0 / vxl
-    fyf = cf * (d - (vy + lf * r) * ivx)
-    fyr = -cr * (vy - lr * r) * ivx
-    cp, sp = np.cos(psi), np.sin(psi)
-    f0 = a - mug - fyf * sd / m_ + r * vy
-    f1 = (fyr + fyf * cd) / m_ - r * vxl
-    f3 = (lf * fyf * cd - lr * fyr) / iz
-    f4 = vxl * cp - vy * sp
-    f5 = vxl * sp + vy * cp
-    dfyf_vx = cf * (vy + lf * r) * ivx * ivx
-    dfyf_vy = -cf * ivx
-    dfyf_r = -cf * lf * ivx
-    dfyr_vx = cr * (vy - lr * r) * ivx * ivx
-    dfyr_vy = -cr * ivx
-    dfyr_r = cr * lr * ivx
+    f = model.rhs(vxl, vy, psi, r, d, a, P)
+    (j00, j01, j03, j10, j11, j13, j30, j31, j33, j40, j41, j42, j50, j51, j52,
+     ju00, ju10, ju30) = model.jacobian(vxl, vy, psi, r, d, P)
     J = A[i]  # df/dx is built here, then turned into Ad = I + Ts df/dx below
     for k in range(6):
         for j in range(6):
             J[k, j] = 0.0
-    J[0, 0] = -sd / m_ * dfyf_vx
-    J[0, 1] = -sd / m_ * dfyf_vy + r
-    J[0, 3] = -sd / m_ * dfyf_r + vy
-    J[1, 0] = (dfyr_vx + cd * dfyf_vx) / m_ - r
-    J[1, 1] = (dfyr_vy + cd * dfyf_vy) / m_
-    J[1, 3] = (dfyr_r + cd * dfyf_r) / m_ - vxl
+    J[0, 0] = j00
+    J[0, 1] = j01
+    J[0, 3] = j03
+    J[1, 0] = j10
+    J[1, 1] = j11
+    J[1, 3] = j13
     J[2, 3] = 1.0
-    J[3, 0] = (lf * cd * dfyf_vx - lr * dfyr_vx) / iz
-    J[3, 1] = (lf * cd * dfyf_vy - lr * dfyr_vy) / iz
-    J[3, 3] = (lf * cd * dfyf_r - lr * dfyr_r) / iz
-    J[4, 0] = cp
-    J[4, 1] = -sp
-    J[4, 2] = -vxl * sp - vy * cp
-    J[5, 0] = sp
-    J[5, 1] = cp
-    J[5, 2] = vxl * cp - vy * sp
-    dfd = cf * cd - fyf * sd
-    ju00 = -(cf * sd + fyf * cd) / m_
-    ju10 = dfd / m_
-    ju30 = lf * dfd / iz
-    f = (f0, f1, r, f3, f4, f5)
+    J[3, 0] = j30
+    J[3, 1] = j31
+    J[3, 3] = j33
+    J[4, 0] = j40
+    J[4, 1] = j41
+    J[4, 2] = j42
+    J[5, 0] = j50
+    J[5, 1] = j51
+    J[5, 2] = j52
     xa0 = xa[0] if (xa[0] >= vx_min or not clamp_affine) else vx_min
     for k in range(6):
         s = f[k]
@@ -492,7 +475,7 @@ def rollout(ws, wi, x0, u_plan, xs, linearise):
     o = _foff(wi)
     vp = ws[o[F_VP]:o[F_VP + 1]]
     ts, vx_min = ws[o[F_LIM] + 6], ws[o[F_LIM]]
-    m_, iz, cf, cr, lf, lr, mug = vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6]
+    P = (vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6])
     for j in range(6):
         xs[0, j] = x0[j]
     for i in range(N):
@@ -501,13 +484,35 @@ def rollout(ws, wi, x0, u_plan, xs, linearise):
         if linearise:
             _linearise_point(ws, wi, i, vx, vy, psi, r, d, a, xs[i], False)
         vxe = vx if vx >= vx_min else vx_min
-        sd, cd = np.sin(d), np.cos(d)
-        fyf = cf * (d - (vy + lf * r) / vxe)
-        fyr = -cr * (vy - lr * r) / vxe
-        cp, sp = np.cos(psi), np.sin(psi)
-        xs[i + 1, 0] = vx + ts * (a - mug - fyf * sd / m_ + r * vy)
-        xs[i + 1, 1] = vy + ts * ((fyr + fyf * cd) / m_ - r * vxe)
-        xs[i + 1, 2] = psi + ts * r
-        xs[i + 1, 3] = r + ts * ((lf * fyf * cd - lr * fyr) / iz)
-        xs[i + 1, 4] = xs[i, 4] + ts * (vxe * cp - vy * sp)
-        xs[i + 1, 5] = xs[i, 5] + ts * (vxe * sp + vy * cp)
+        f0, f1, f2, f3, f4, f5 = model.rhs(vxe, vy, psi, r, d, a, P)
+        xs[i + 1, 0] = vx + ts * f0
+        xs[i + 1, 1] = vy + ts * f1
+        xs[i + 1, 2] = psi + ts * f2
+        xs[i + 1, 3] = r + ts * f3
+        xs[i + 1, 4] = xs[i, 4] + ts * f4
+        xs[i + 1, 5] = xs[i, 5] + ts * f5
+
+
+def _flush_if_model_changed():
+    """numba's disk cache keys a kernel on its own file only: after an edit of model.py the
+    kernels would keep the old model's compiled code. Flush their cache when model.py's source
+    differs from the one they were compiled with (a hash kept beside the cache)."""
+    if not AVAILABLE:
+        return
+    import hashlib
+    import inspect
+    import pathlib
+    try:
+        digest = hashlib.sha256(inspect.getsource(model).encode()).hexdigest()
+        dispatchers = [v for v in globals().values() if hasattr(v, "_cache") and hasattr(v._cache, "flush")]
+        stamp = pathlib.Path(dispatchers[0]._cache._cache_path) / "kernels.model.sha256"
+        if stamp.exists() and stamp.read_text() == digest:
+            return
+        for d in dispatchers:
+            d._cache.flush()
+        stamp.write_text(digest)
+    except (OSError, IndexError, AttributeError, TypeError):  # no cache (read-only, moved): nothing stale to use
+        pass
+
+
+_flush_if_model_changed()

@@ -36,12 +36,14 @@ import scipy.sparse as sp
 
 from av_plant_sim.vehicle import rhs
 from lpv_mpc_av.params import ControllerConfig
-from lpv_mpc_controller import kernels
+from lpv_mpc_controller import kernels, model
 from lpv_mpc_controller.prediction import jacobians
 
 _SOLVED = {osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
 INF = 1e30  # OSQP_INFTY
 I6 = np.eye(6)
+_lpv_arrays = model.vectorised(model.lpv)
+_heading_arrays = model.vectorised(model.heading)
 
 
 @dataclass(slots=True)
@@ -122,6 +124,7 @@ class MPC:
             raise RuntimeError("compiled kernels requested but numba is not available")
         self.cfg = cfg
         self.p = cfg.vehicle
+        self._P = model.params_tuple(cfg.vehicle)
         self.c = cfg.constraints
         s = cfg.mpc
         self.N, self.Nc, self.ts = s.horizon, s.control_horizon, s.ts
@@ -326,42 +329,27 @@ class MPC:
         kernels.lpv_model(self.ws.f, self.ws.i, x0, u_prev, px, pu, has_prev, heading)
 
     def _lpv_model_numpy(self, x0, u_prev, heading: bool):
-        """Reference implementation of :meth:`_lpv_model`: same expressions as
-        :func:`prediction.lpv_matrices` (a test checks they agree), fused with the Euler
-        discretisation so a horizon costs a few vectorised operations."""
+        """Reference implementation of :meth:`_lpv_model`: :func:`model.lpv` (the model's one
+        definition) called on the whole horizon's arrays, scaled by Ts, placed into Ad = I + Ts A
+        and Bd = Ts B; a test checks it against the kernels."""
         self._schedule(x0, u_prev)
         sx = self.sched_x
-        p, ts, N = self.p, self.ts, self.N
+        ts, N = self.ts, self.N
         vx, vy, psi = sx[:, 0], sx[:, 1], sx[:, 2]
         d = self.sched_u[:, 0]
-        sd, cd = np.sin(d), np.cos(d)
-        cp, sn = np.cos(psi), np.sin(psi)
-        ivx = ts / vx
-        m, iz, cf, cr, lf, lr = p.mass, p.inertia_z, p.cornering_front, p.cornering_rear, p.lf, p.lr
+        (a00, a01, a03, a11, a13, a31, a33, a40, a41, a50, a51,
+         b00, b10, b30) = _lpv_arrays(vx, vy, psi, d, self._P, ts)
         v = self._lpv_vals
-        v[0] = 1.0 - p.mu * p.g * ivx
-        v[1] = (cf / m) * sd * ivx
-        v[2] = lf * v[1] + ts * vy
-        v[3] = 1.0 - (cr + cf * cd) * (ivx / m)
-        t = (cr * lr - cf * lf * cd) * ivx
-        v[4] = t / m - ts * vx
-        v[5] = t / iz
-        v[6] = 1.0 - (cf * lf * lf * cd + cr * lr * lr) * (ivx / iz)
-        v[7] = ts * cp
-        v[8] = -ts * sn
-        v[9] = -v[8]
-        v[10] = v[7]
+        v[0], v[1], v[2], v[3], v[4] = 1.0 + a00, a01, a03, 1.0 + a11, a13
+        v[5], v[6], v[7], v[8], v[9], v[10] = a31, 1.0 + a33, a40, a41, a50, a51
         if heading:
-            v[11] = -vx * sn - vy * cp          # d X'/d psi
-            v[12] = vx * cp - vy * sn           # d Y'/d psi
+            v[11], v[12] = _heading_arrays(vx, vy, psi)          # d X'/d psi, d Y'/d psi
             self.cvec[:, 4] = -ts * v[11] * psi
             self.cvec[:, 5] = -ts * v[12] * psi
             v[11:] *= ts
         self.A.reshape(N, 36)[:, self._AD_IDX] = v.T
         w = self._lpv_bvals
-        w[0] = -(ts * cf / m) * sd
-        w[1] = (ts * cf / m) * cd
-        w[2] = (ts * cf * lf / iz) * cd
+        w[0], w[1], w[2] = b00, b10, b30
         self.B.reshape(N, 12)[:, self._BD_IDX] = w.T
 
     def _init_lpv_constants(self):

@@ -7,12 +7,29 @@ All functions take arrays of N operating points and return stacked matrices (N, 
   (thesis eq. 4.8); it reproduces the nonlinear right-hand side exactly.
 - :func:`jacobians`: the analytic Jacobian of the nonlinear right-hand side.
 - :func:`f_batch`: the nonlinear right-hand side itself, vectorised.
+
+All three are :mod:`lpv_mpc_controller.model`'s functions (the model's one definition), called
+uncompiled on arrays and placed into the matrices.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from lpv_mpc_av.params import VehicleParams
+from lpv_mpc_controller import model
+
+
+_rhs = model.vectorised(model.rhs)
+_lpv = model.vectorised(model.lpv)
+_heading = model.vectorised(model.heading)
+_jacobian = model.vectorised(model.jacobian)
+
+# (row, col) of the varying entries model.lpv and model.jacobian return, in their order
+LPV_A = ((0, 0), (0, 1), (0, 3), (1, 1), (1, 3), (3, 1), (3, 3), (4, 0), (4, 1), (5, 0), (5, 1))
+LPV_B = ((0, 0), (1, 0), (3, 0))
+JAC_A = ((0, 0), (0, 1), (0, 3), (1, 0), (1, 1), (1, 3), (3, 0), (3, 1), (3, 3),
+         (4, 0), (4, 1), (4, 2), (5, 0), (5, 1), (5, 2))
+JAC_B = LPV_B
 
 
 def _zeroed(a: np.ndarray) -> np.ndarray:
@@ -22,20 +39,18 @@ def _zeroed(a: np.ndarray) -> np.ndarray:
 
 def f_batch(x: np.ndarray, u: np.ndarray, p: VehicleParams) -> np.ndarray:
     """Nonlinear dynamics for states x (N, 6) and inputs u (N, 2); returns (N, 6)."""
-    vx, vy, psi, r = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
-    d, a = u[:, 0], u[:, 1]
-    sd, cd = np.sin(d), np.cos(d)
-    fyf = p.cornering_front * (d - (vy + p.lf * r) / vx)
-    fyr = -p.cornering_rear * (vy - p.lr * r) / vx
-    cp, sp = np.cos(psi), np.sin(psi)
-    out = np.empty_like(x)
-    out[:, 0] = a - p.mu * p.g - fyf * sd / p.mass + r * vy
-    out[:, 1] = (fyr + fyf * cd) / p.mass - r * vx
-    out[:, 2] = r
-    out[:, 3] = (p.lf * fyf * cd - p.lr * fyr) / p.inertia_z
-    out[:, 4] = vx * cp - vy * sp
-    out[:, 5] = vx * sp + vy * cp
+    out = np.empty_like(x, dtype=float)
+    f = _rhs(x[:, 0], x[:, 1], x[:, 2], x[:, 3], u[:, 0], u[:, 1], model.params_tuple(p))
+    for j in range(6):
+        out[:, j] = f[j]
     return out
+
+
+def _fill(A, B, vals, a_idx, b_idx):
+    for (r, c), v in zip(a_idx, vals[:len(a_idx)]):
+        A[:, r, c] = v
+    for (r, c), v in zip(b_idx, vals[len(a_idx):]):
+        B[:, r, c] = v
 
 
 def lpv_matrices(vx, vy, psi, delta, p: VehicleParams, A=None, B=None):
@@ -47,34 +62,16 @@ def lpv_matrices(vx, vy, psi, delta, p: VehicleParams, A=None, B=None):
     n = vx.shape[0]
     A = np.zeros((n, 6, 6)) if A is None else _zeroed(A)
     B = np.zeros((n, 6, 2)) if B is None else _zeroed(B)
-    m, iz, cf, cr, lf, lr = p.mass, p.inertia_z, p.cornering_front, p.cornering_rear, p.lf, p.lr
-    sd, cd = np.sin(delta), np.cos(delta)
-    inv_mvx = 1.0 / (m * vx)
-    inv_izvx = 1.0 / (iz * vx)
-    A[:, 0, 0] = -p.mu * p.g / vx
-    A[:, 0, 1] = cf * sd * inv_mvx
-    A[:, 0, 3] = cf * lf * sd * inv_mvx + vy
-    A[:, 1, 1] = -(cr + cf * cd) * inv_mvx
-    A[:, 1, 3] = (cr * lr - cf * lf * cd) * inv_mvx - vx
+    _fill(A, B, _lpv(vx, np.asarray(vy, dtype=float), np.asarray(psi, dtype=float),
+                     np.asarray(delta, dtype=float), model.params_tuple(p), 1.0), LPV_A, LPV_B)
     A[:, 2, 3] = 1.0
-    A[:, 3, 1] = (cr * lr - cf * lf * cd) * inv_izvx
-    A[:, 3, 3] = -(cf * lf * lf * cd + cr * lr * lr) * inv_izvx
-    cp, sp = np.cos(psi), np.sin(psi)
-    A[:, 4, 0] = cp
-    A[:, 4, 1] = -sp
-    A[:, 5, 0] = sp
-    A[:, 5, 1] = cp
-    B[:, 0, 0] = -cf * sd / m
     B[:, 0, 1] = 1.0
-    B[:, 1, 0] = cf * cd / m
-    B[:, 3, 0] = cf * lf * cd / iz
     return A, B
 
 
 def heading_columns(vx, vy, psi):
     """d(X', Y')/d psi at the scheduled point: the sensitivity the thesis factorisation drops."""
-    cp, sp = np.cos(psi), np.sin(psi)
-    return -vx * sp - vy * cp, vx * cp - vy * sp
+    return _heading(np.asarray(vx, dtype=float), np.asarray(vy, dtype=float), np.asarray(psi, dtype=float))
 
 
 def jacobians(x: np.ndarray, u: np.ndarray, p: VehicleParams, A=None, B=None):
@@ -82,39 +79,7 @@ def jacobians(x: np.ndarray, u: np.ndarray, p: VehicleParams, A=None, B=None):
     n = x.shape[0]
     A = np.zeros((n, 6, 6)) if A is None else _zeroed(A)
     B = np.zeros((n, 6, 2)) if B is None else _zeroed(B)
-    m, iz, cf, cr, lf, lr = p.mass, p.inertia_z, p.cornering_front, p.cornering_rear, p.lf, p.lr
-    vx, vy, psi, r = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
-    d = u[:, 0]
-    sd, cd = np.sin(d), np.cos(d)
-    ivx = 1.0 / vx
-    fyf = cf * (d - (vy + lf * r) * ivx)
-    # partial derivatives of the tyre forces
-    dfyf_vx = cf * (vy + lf * r) * ivx * ivx
-    dfyf_vy = -cf * ivx
-    dfyf_r = -cf * lf * ivx
-    dfyr_vx = cr * (vy - lr * r) * ivx * ivx
-    dfyr_vy = -cr * ivx
-    dfyr_r = cr * lr * ivx
-    A[:, 0, 0] = -sd / m * dfyf_vx
-    A[:, 0, 1] = -sd / m * dfyf_vy + r
-    A[:, 0, 3] = -sd / m * dfyf_r + vy
-    A[:, 1, 0] = (dfyr_vx + cd * dfyf_vx) / m - r
-    A[:, 1, 1] = (dfyr_vy + cd * dfyf_vy) / m
-    A[:, 1, 3] = (dfyr_r + cd * dfyf_r) / m - vx
+    _fill(A, B, _jacobian(x[:, 0], x[:, 1], x[:, 2], x[:, 3], u[:, 0], model.params_tuple(p)), JAC_A, JAC_B)
     A[:, 2, 3] = 1.0
-    A[:, 3, 0] = (lf * cd * dfyf_vx - lr * dfyr_vx) / iz
-    A[:, 3, 1] = (lf * cd * dfyf_vy - lr * dfyr_vy) / iz
-    A[:, 3, 3] = (lf * cd * dfyf_r - lr * dfyr_r) / iz
-    cp, sp = np.cos(psi), np.sin(psi)
-    A[:, 4, 0] = cp
-    A[:, 4, 1] = -sp
-    A[:, 4, 2] = -vx * sp - vy * cp
-    A[:, 5, 0] = sp
-    A[:, 5, 1] = cp
-    A[:, 5, 2] = vx * cp - vy * sp
-    dfd = cf * cd - fyf * sd  # d(Fyf cos d)/dd
-    B[:, 0, 0] = -(cf * sd + fyf * cd) / m
     B[:, 0, 1] = 1.0
-    B[:, 1, 0] = dfd / m
-    B[:, 3, 0] = lf * dfd / iz
     return A, B
