@@ -26,6 +26,7 @@ data_files = [
     ("share/" + PACKAGE, ["package.xml"]),
     ("share/" + PACKAGE + "/config", sorted(f for f in glob.glob("config/*") if os.path.isfile(f))),
     ("share/" + PACKAGE + "/config/weights", sorted(glob.glob("config/weights/*.yaml"))),
+    ("share/" + PACKAGE + "/config/plants", sorted(glob.glob("config/plants/*.yaml"))),
     ("share/" + PACKAGE + "/launch", sorted(glob.glob("launch/*.py"))),
 ]
 # A pip install puts console scripts in <prefix>/bin; `ros2 run` looks in <prefix>/lib/<pkg>.
@@ -50,6 +51,7 @@ setup(
         "mcap-ros2-support>=0.5",
         "matplotlib>=3.8",
         "tqdm>=4.66",
+        "commonroad-vehicle-models>=3.0.2,<4",  # the CommonRoad plants (av_plant_sim/plants.py)
     ],
     extras_require={
         "ros": ROS_WHEELS,

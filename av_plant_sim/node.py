@@ -1,4 +1,8 @@
-"""The ``plant`` node: the simulated vehicle (:class:`av_plant_sim.vehicle.Plant`) on ROS 2.
+"""The ``plant`` node: the simulated vehicle (:func:`av_plant_sim.plants.make_plant`) on ROS 2.
+
+``plant_model`` (linear, pacejka, cr-st, cr-std, cr-mb) and ``plant_params`` (a YAML file, a
+CommonRoad set or a Pacejka surface) choose the plant, as ``--plant`` / ``--plant-params`` do for
+``lpv-mpc sim``; the state published is our state at the centre of gravity (docs/plants.md).
 
 Publishes ``/vehicle/state`` (nav_msgs/Odometry) and, in lock-step, ``/clock``; subscribes
 ``/control/command`` (sensor_msgs/JointState). Two modes (parameter ``mode``):
@@ -22,7 +26,8 @@ import pathlib
 import sys
 import time
 
-from av_plant_sim.vehicle import Plant, PlantDomainError
+from av_plant_sim.plants import make_plant
+from av_plant_sim.vehicle import PlantDomainError
 from lpv_mpc_av import params as P
 from lpv_mpc_av.msg_math import NS_PER_S
 from lpv_mpc_av.sim import DEFAULT_SUBSTEPS
@@ -39,6 +44,10 @@ def specs() -> list[Spec]:
     s = vehicle_specs(read_only=True)
     s += [
         Spec("substeps", DEFAULT_SUBSTEPS, "RK4 substeps per integration step", 1, 1000, True),
+        Spec("plant_model", "linear", "the simulated vehicle: " + " | ".join(P.PLANT_MODELS) + " (docs/plants.md)",
+             read_only=True, choices=P.PLANT_MODELS),
+        Spec("plant_params", "", "plant options: a YAML file, a CommonRoad set 1|2|3 or a Pacejka surface "
+             "dry|wet|snow|ice ('' = config/plants/<plant_model>.yaml)", read_only=True),
         Spec("mode", "lockstep", "lockstep (simulated time, /clock) | realtime (wall clock)", read_only=True,
              choices=MODES),
         Spec("scenario", DEFAULT_SCENARIO, "scenario (ramp, parabola, u_shape, lane_change) or a path CSV: "
@@ -149,7 +158,11 @@ def make_node(context, stop):
             elif len(x0) != 6 or not all(math.isfinite(e) for e in x0):
                 raise ConfigError(f"initial_state needs 6 finite values [Vx, Vy, psi, psidot, X, Y], got {x0}")
             try:
-                self.plant = Plant(self.vehicle, x0, substeps=v["substeps"])
+                self.plant_cfg = P.plant_config(v["plant_model"], v["plant_params"] or None)
+            except P.ParameterError as exc:
+                raise ConfigError(str(exc)) from None
+            try:
+                self.plant = make_plant(self.plant_cfg, self.vehicle, x0, substeps=v["substeps"])
             except (PlantDomainError, ValueError) as exc:
                 raise ConfigError(f"initial_state: {exc}") from None
             self.mode = v["mode"]
@@ -190,7 +203,7 @@ def make_node(context, stop):
                 self.t_wall0 = None
                 self.create_timer(0.02, self.lockstep_tick, clock=self.steady)
                 self.get_logger().info(
-                    f"lockstep: {self.reference.name}, {self.steps} steps of {self.ts:g} s "
+                    f"lockstep: {self.plant_cfg.label()}, {self.reference.name}, {self.steps} steps of {self.ts:g} s "
                     f"({self.duration:g} s), x0 = {[round(e, 4) for e in self.plant.x]}")
             else:
                 now = self.get_clock().now().nanoseconds

@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 
 from lpv_mpc_av.params import CONTROLLERS, ParameterError
-from lpv_mpc_av.sim_cli import add_config_arguments, build_config
+from lpv_mpc_av.sim_cli import add_config_arguments, add_plant_arguments, build_config, build_plant
 from reference_publisher.references import ReferenceError, make_reference
 
 COLUMNS = [("cross_track_rms_m", "cross-track RMS [m]", "{:.4f}"), ("cross_track_max_m", "cross-track max [m]", "{:.4f}"),
@@ -15,6 +15,7 @@ COLUMNS = [("cross_track_rms_m", "cross-track RMS [m]", "{:.4f}"), ("cross_track
 
 def configure_parser(p):
     add_config_arguments(p)
+    add_plant_arguments(p)
     p.add_argument("--controllers", default=",".join(CONTROLLERS), help="comma-separated list")
     p.add_argument("--duration", type=float, default=None)
 
@@ -38,7 +39,9 @@ def compare(args):
     preset = None
     for name in [c.strip() for c in args.controllers.split(",") if c.strip()]:
         cfg, preset = build_config(args, name)
-        rows.append((name, simulate(reference, cfg, duration=args.duration).metrics))
+        plant, cfg, plant_vehicle = build_plant(args, cfg)
+        rows.append((name, simulate(reference, cfg, duration=args.duration, plant=plant,
+                                    plant_vehicle=plant_vehicle).metrics))
     return reference, cfg, preset, rows
 
 
@@ -48,7 +51,7 @@ def run(args) -> int:
     except (ReferenceError, ParameterError, FileNotFoundError) as exc:
         print(f"lpv-mpc compare: error: {exc}", file=sys.stderr)
         return 2
-    print(f"{reference.name}, {preset} preset: Ts = {cfg.mpc.ts} s, Np = {cfg.mpc.horizon}, Nc = {cfg.mpc.control_horizon}, "
+    print(f"{reference.name}, plant {rows[0][1].get('plant', 'linear') if rows else '-'}, {preset} preset: Ts = {cfg.mpc.ts} s, Np = {cfg.mpc.horizon}, Nc = {cfg.mpc.control_horizon}, "
           f"Q = diag{tuple(cfg.weights.q)}, R = diag{tuple(cfg.weights.r)}\n")
     print(table(rows))
     return 0

@@ -314,3 +314,164 @@ def vehicle_from_file(path=None) -> VehicleParams:
     """Vehicle parameters of the plant node's YAML (config/plant.yaml by default)."""
     params = load_ros_params(path or config_path("plant.yaml"), "plant")
     return VehicleParams(**{k: params[k] for k in VEHICLE_KEYS if k in params})
+
+
+# ------------------------------------------------------------------ plants
+PLANT_MODELS = ("linear", "pacejka", "cr-st", "cr-std", "cr-mb")
+COMMONROAD_MODELS = ("cr-st", "cr-std", "cr-mb")
+# CommonRoad vehicle parameter sets (Althoff & Wuersching, "CommonRoad: Vehicle Models", 2020)
+COMMONROAD_SETS = {1: "Ford Escort", 2: "BMW 320i", 3: "VW Vanagon"}
+COMMONROAD_SET_NAMES = {"ford_escort": 1, "bmw_320i": 2, "vw_vanagon": 3}
+# Pacejka's simplified magic formula, typical lateral coefficients per surface: (friction D/Fz, C, E)
+PACEJKA_SURFACES = {"dry": (1.0, 1.9, 0.97), "wet": (0.82, 2.3, 1.0), "snow": (0.3, 2.0, 1.0), "ice": (0.1, 2.0, 1.0)}
+
+PLANT_RANGES = {
+    "vehicle_set": (1, 3, "CommonRoad parameter set: 1 Ford Escort, 2 BMW 320i, 3 VW Vanagon"),
+    "servo_tau": (0.0, 10.0, "steering servo time constant [s] (0 = no servo: the steering angle is the command; "
+                             "the CommonRoad models need > 0)"),
+    "servo_rate": (0.0, 100.0, "steering servo rate limit [rad/s] (0 = none; CommonRoad: also the model's own "
+                               "steering-velocity limits)"),
+    "delay": (0.0, 10.0, "actuation delay [s]: a command acts this long after it was given"),
+    "substeps": (0, 10000, "RK4 substeps per integration step (0 = the model's default)"),
+    "initial_steering": (-1.0, 1.0, "initial steering angle of a servo-driven plant [rad]"),
+    "friction": (0.01, 3.0, "pacejka: peak friction coefficient, D = friction * axle load"),
+    "pacejka_c": (0.1, 5.0, "pacejka: shape factor C"),
+    "pacejka_e": (-10.0, 1.0, "pacejka: curvature factor E"),
+    "pacejka_b_front": (0.0, 1000.0, "pacejka: stiffness factor B front [1/rad] (0 = cornering_front / (C D))"),
+    "pacejka_b_rear": (0.0, 1000.0, "pacejka: stiffness factor B rear [1/rad] (0 = cornering_rear / (C D))"),
+}
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Which plant the closed loop drives, and its options (config/plants/*.yaml).
+
+    ``model``: ``linear`` (the controller's own bicycle model with linear tyres), ``pacejka`` (the
+    same bicycle with magic-formula tyres), ``cr-st`` / ``cr-std`` / ``cr-mb`` (the CommonRoad
+    single-track, single-track drift and multi-body models, PyPI ``commonroad-vehicle-models``,
+    with parameter set ``vehicle_set``). Any of them with an optional steering servo (first-order
+    lag ``servo_tau``, rate limit ``servo_rate``) and actuation ``delay``."""
+    model: str = "linear"
+    vehicle_set: int = 2
+    servo_tau: float = 0.0
+    servo_rate: float = 0.0
+    delay: float = 0.0
+    substeps: int = 0
+    initial_steering: float = 0.0
+    friction: float = 1.0
+    pacejka_c: float = 1.9
+    pacejka_e: float = 0.97
+    pacejka_b_front: float = 0.0
+    pacejka_b_rear: float = 0.0
+
+    def __post_init__(self):
+        if self.model not in PLANT_MODELS:
+            raise ParameterError(f"plant model {self.model!r} is not one of {', '.join(PLANT_MODELS)}")
+        _check_ranges(self, PLANT_RANGES)
+        for name in ("vehicle_set", "substeps"):
+            v = getattr(self, name)
+            if int(v) != v:
+                raise ParameterError(f"{name} must be an integer, got {v!r}")
+            object.__setattr__(self, name, int(v))
+        for name in PLANT_RANGES:
+            if name not in ("vehicle_set", "substeps"):
+                object.__setattr__(self, name, float(getattr(self, name)))
+        if self.model in COMMONROAD_MODELS and self.servo_tau <= 0.0:
+            raise ParameterError(f"{self.model} takes the steering velocity as input: it needs a steering servo, "
+                                 f"servo_tau > 0 (e.g. 0.05 s), got {self.servo_tau}")
+        if self.servo_rate > 0.0 and self.servo_tau <= 0.0:
+            raise ParameterError("servo_rate needs a servo: set servo_tau > 0 too")
+
+    @property
+    def servo(self) -> bool:
+        return self.servo_tau > 0.0
+
+    @property
+    def is_default(self) -> bool:
+        """The linear plant without servo or delay: the controller's own model (the fast RK4)."""
+        return self.model == "linear" and not self.servo and self.delay == 0.0
+
+    def label(self) -> str:
+        name = self.model
+        if self.model in COMMONROAD_MODELS:
+            name += f" {self.vehicle_set} ({COMMONROAD_SETS[self.vehicle_set]})"
+        elif self.model == "pacejka":
+            name += f" (friction {self.friction:g}, C {self.pacejka_c:g}, E {self.pacejka_e:g})"
+        extra = []
+        if self.servo:
+            extra.append(f"servo {self.servo_tau:g} s" + (f", {self.servo_rate:g} rad/s" if self.servo_rate else ""))
+        if self.delay:
+            extra.append(f"delay {self.delay:g} s")
+        return name + (f" [{'; '.join(extra)}]" if extra else "")
+
+    def replace(self, **kw) -> "PlantConfig":
+        return dataclasses.replace(self, **kw)
+
+
+PLANT_KEYS = {f.name for f in dataclasses.fields(PlantConfig)}
+
+
+def _plant_file_params(path: pathlib.Path) -> dict:
+    """The plant parameters of a YAML file: ``plant: ros__parameters: {...}`` or a flat mapping."""
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ParameterError(f"cannot read plant parameter file {path}: {exc}") from None
+    if isinstance(data, dict) and any(isinstance(v, dict) and "ros__parameters" in v for v in data.values()):
+        data = load_ros_params(path, "plant")
+    if not isinstance(data, dict):
+        raise ParameterError(f"{path}: expected a mapping of plant parameters")
+    unknown = sorted(set(data) - PLANT_KEYS)
+    if unknown:
+        raise ParameterError(f"{path}: unknown plant parameter(s) {', '.join(map(str, unknown))} "
+                             f"(known: {', '.join(sorted(PLANT_KEYS))})")
+    return {k: v for k, v in data.items() if k in PLANT_KEYS}
+
+
+def plant_config(model: str | None = None, params: str | None = None) -> PlantConfig:
+    """The plant of ``--plant MODEL --plant-params SPEC`` (and of the plant node's ``plant_model``,
+    ``plant_params``).
+
+    The shipped file ``config/plants/MODEL.yaml`` gives the model's defaults (servo, substeps,
+    ...). ``params`` then overrides: a YAML file (flat mapping or ``plant: ros__parameters:``;
+    it may name the model itself), a CommonRoad parameter set (``1``, ``2``, ``3``, or
+    ``ford_escort``, ``bmw_320i``, ``vw_vanagon``) or a Pacejka surface (``dry``, ``wet``,
+    ``snow``, ``ice``: friction, C and E of Pacejka's table; B from the cornering stiffness)."""
+    over: dict = {}
+    surface = False
+    if params not in (None, ""):
+        spec = str(params).strip()
+        key = spec.lower().replace(" ", "_").replace("-", "_")
+        if key in ("1", "2", "3") or key in COMMONROAD_SET_NAMES:
+            over["vehicle_set"] = int(key) if key.isdigit() else COMMONROAD_SET_NAMES[key]
+        elif key in PACEJKA_SURFACES:
+            surface = True
+            f, c, e = PACEJKA_SURFACES[key]
+            over.update(friction=f, pacejka_c=c, pacejka_e=e)
+        else:
+            p = pathlib.Path(spec)
+            if not p.exists():
+                raise ParameterError(
+                    f"plant parameters {spec!r}: not a YAML file, a CommonRoad set (1, 2, 3, "
+                    f"{', '.join(COMMONROAD_SET_NAMES)}) or a Pacejka surface ({', '.join(PACEJKA_SURFACES)})")
+            over = _plant_file_params(p)
+    name = model or over.get("model") or "linear"
+    if model and over.get("model") not in (None, model):
+        raise ParameterError(f"--plant {model} but the plant parameter file names model {over['model']!r}")
+    if name not in PLANT_MODELS:
+        raise ParameterError(f"plant model {name!r} is not one of {', '.join(PLANT_MODELS)}")
+    if "vehicle_set" in over and name not in COMMONROAD_MODELS:
+        raise ParameterError(f"a CommonRoad parameter set needs a CommonRoad model ({', '.join(COMMONROAD_MODELS)}), "
+                             f"not {name!r}")
+    if surface and name != "pacejka":
+        raise ParameterError(f"a Pacejka surface needs --plant pacejka, not {name!r}")
+    base: dict = {}
+    try:
+        base = _plant_file_params(config_path(f"plants/{name}.yaml"))
+    except FileNotFoundError:
+        pass
+    merged = {**base, **over, "model": name}
+    try:
+        return PlantConfig(**merged)
+    except TypeError as exc:
+        raise ParameterError(f"plant parameters: {exc}") from None

@@ -96,7 +96,7 @@ def recorder_available() -> bool:
 def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", duration: float | None = None,
                     out_dir="out/run", bag_dir=None, domain_id: int | None = None, weights=None, *,
                     speed: float | None = None, timeout_s: float | None = None, substeps: int | None = None,
-                    quiet: bool = True) -> dict:
+                    quiet: bool = True, plant_model: str | None = None, plant_params: str | None = None) -> dict:
     """Run plant, reference and controller as processes in closed loop and return a summary dict.
 
     ``controller`` is a formulation name (lpv, lpv-thesis, ltv, lti, nmpc: config/controller.yaml with
@@ -108,9 +108,12 @@ def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", dur
     parameters), controller_summary (diagnostic counters), metrics (lpv_mpc_av.metrics.evaluate),
     aborted. Raises RunError when the run cannot start (bad scenario, no recorder for ``bag_dir``);
     a node that fails during the run gives ok = False and the reason in ``error``.
+    ``plant_model``, ``plant_params``: the plant node's parameters of those names (the simulated
+    vehicle, as ``lpv-mpc sim --plant --plant-params``).
     """
     from reference_publisher.references import ReferenceError, make_reference
 
+    plant_spec = plant_params
     if mode not in MODES:
         raise RunError(f"mode {mode!r} is not one of {', '.join(MODES)}")
     try:
@@ -150,6 +153,11 @@ def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", dur
                          "start_delay": 0.5 if bag_dir is not None else 0.0})
     if substeps is not None:
         plant_params["substeps"] = int(substeps)
+    if plant_model is not None or plant_spec is not None:  # the plant node's plant_model / plant_params
+        # refuse bad plant options before starting anything
+        plant_params["plant_model"] = P.plant_config(plant_model, plant_spec).model
+        spec = str(plant_spec or "")
+        plant_params["plant_params"] = str(pathlib.Path(spec).resolve()) if spec and pathlib.Path(spec).exists() else spec
     ref_params = dict(P.load_ros_params(P.config_path("reference.yaml"), "reference"))
     window = max(float(ref_params.get("window", 4.0)), 2.0 * (s.horizon + 1) * ts + 2.0 / ref_params.get("rate", 10.0))
     ref_params.update({"scenario": scenario, "spacing": ts, "window": window, "use_sim_time": sim,
@@ -303,10 +311,11 @@ def print_summary(r: dict) -> None:
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
-    from lpv_mpc_av.sim_cli import add_config_arguments
+    from lpv_mpc_av.sim_cli import add_config_arguments, add_plant_arguments
     # the same controller options as lpv-mpc sim: --scenario, --speed, --preset, --ts, --horizon,
     # --control-horizon, --weights (so a ROS run and an offline run of one command line agree)
     add_config_arguments(parser)
+    add_plant_arguments(parser)
     parser.add_argument("--controller", default="lpv", choices=P.CONTROLLERS, help="MPC formulation (default lpv)")
     parser.add_argument("--mode", default="lockstep", choices=MODES,
                         help="lockstep: simulated time, deterministic (default); realtime: wall clock")
@@ -318,11 +327,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from lpv_mpc_av.sim_cli import build_config
+    from lpv_mpc_av.sim_cli import build_config, build_plant
     try:
         cfg, _preset = build_config(args, args.controller)
+        _plant, cfg, _vehicle = build_plant(args, cfg)
         r = run_closed_loop(args.scenario, cfg, args.mode, args.duration, args.out, args.bag,
-                            args.domain_id, None, speed=args.speed, timeout_s=args.timeout, quiet=False)
+                            args.domain_id, None, speed=args.speed, timeout_s=args.timeout, quiet=False,
+                            plant_model=args.plant, plant_params=args.plant_params)
     except (RunError, P.ParameterError, FileNotFoundError) as exc:
         print(f"lpv-mpc run: error: {exc}", file=sys.stderr)
         return 2

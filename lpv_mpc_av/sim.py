@@ -2,7 +2,9 @@
 
 It calls the same core objects with the same numbers as the three ROS nodes in lock-step: the
 reference sampled into time-stamped waypoints (:func:`sample_waypoints`), the state as read back
-from nav_msgs/Odometry (:func:`measure_state`), :class:`ControllerCore` and the RK4 :class:`Plant`.
+from nav_msgs/Odometry (:func:`measure_state`), :class:`ControllerCore` and the plant
+(:func:`av_plant_sim.plants.make_plant`: the linear-tyre bicycle's RK4 by default, or any plant a
+:class:`PlantConfig` names).
 """
 from __future__ import annotations
 
@@ -11,10 +13,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from av_plant_sim.vehicle import Plant, PlantDomainError
+from av_plant_sim.vehicle import PlantDomainError
 from lpv_mpc_av import metrics as M
 from lpv_mpc_av.msg_math import NS_PER_S, measure_state
-from lpv_mpc_av.params import ControllerConfig, VehicleParams
+from lpv_mpc_av.params import ControllerConfig, PlantConfig, VehicleParams
 from lpv_mpc_controller.core import ControllerCore
 from reference_publisher.sampling import sample_waypoints
 
@@ -50,14 +52,20 @@ def reference_waypoints(reference, duration: float, ts_ns: int, horizon: int):
 
 def simulate(reference, cfg: ControllerConfig, *, duration: float | None = None,
              plant_vehicle: VehicleParams | None = None, substeps: int = DEFAULT_SUBSTEPS, x0=None,
-             abort_error_m: float = 100.0, progress=None, compute_metrics: bool = True) -> SimResult:
-    """Run the closed loop for ``duration`` seconds (default: the scenario's)."""
+             abort_error_m: float = 100.0, progress=None, compute_metrics: bool = True,
+             plant: PlantConfig | None = None) -> SimResult:
+    """Run the closed loop for ``duration`` seconds (default: the scenario's).
+
+    ``plant``: which plant (default: the linear-tyre bicycle, the controller's own model);
+    ``plant_vehicle``: the bicycle plants' parameters (default: the controller's)."""
+    from av_plant_sim.plants import make_plant
     duration = float(reference.sim_time if duration is None else duration)
     ts_ns = cfg.mpc.ts_ns
     ts = ts_ns / NS_PER_S
     wp, steps = reference_waypoints(reference, duration, ts_ns, cfg.mpc.horizon)
     x0 = reference.initial_state() if x0 is None else np.asarray(x0, dtype=float)
-    plant = Plant(plant_vehicle or cfg.vehicle, x0, substeps=substeps)
+    plant_cfg = plant or PlantConfig()
+    plant = make_plant(plant_cfg, plant_vehicle or cfg.vehicle, x0, substeps=substeps)
     core = ControllerCore(cfg)
     states = np.empty((steps + 1, 6))
     states[0] = plant.state
@@ -105,4 +113,5 @@ def simulate(reference, cfg: ControllerConfig, *, duration: float | None = None,
         res.metrics["aborted"] = aborted
         res.metrics["controller"] = cfg.formulation
         res.metrics["scenario"] = getattr(reference, "name", "path")
+        res.metrics["plant"] = plant_cfg.label()
     return res

@@ -32,6 +32,33 @@ def add_config_arguments(p):
                         "(controller node format, e.g. tune's weights.yaml)")
 
 
+def add_plant_arguments(p):
+    from lpv_mpc_av.params import PLANT_MODELS
+    p.add_argument("--plant", choices=PLANT_MODELS, default=None,
+                   help="the simulated vehicle: linear (the controller's own model, default), pacejka (the same "
+                        "with magic-formula tyres), cr-st / cr-std / cr-mb (CommonRoad single-track, drift, "
+                        "multi-body); defaults from config/plants/NAME.yaml")
+    p.add_argument("--plant-params", default=None, metavar="FILE.yaml|SET",
+                   help="plant options: a YAML file (servo_tau, servo_rate, delay, substeps, vehicle_set, friction, "
+                        "pacejka_*), a CommonRoad set 1|2|3 (Ford Escort, BMW 320i, VW Vanagon) or a Pacejka "
+                        "surface dry|wet|snow|ice")
+    p.add_argument("--vehicle-from-plant", action="store_true",
+                   help="give the controller the plant's equivalent linear-tyre parameters (CommonRoad: the set's "
+                        "mass, inertia, geometry and ST tyre stiffness) instead of config's vehicle")
+
+
+def build_plant(args, cfg):
+    """(PlantConfig, controller config, plant_vehicle) of the plant options: with
+    --vehicle-from-plant the controller gets the plant's equivalent vehicle parameters, the bicycle
+    plants keep the configured ones."""
+    from av_plant_sim.plants import equivalent_vehicle
+    from lpv_mpc_av.params import plant_config
+    pc = plant_config(getattr(args, "plant", None), getattr(args, "plant_params", None))
+    if getattr(args, "vehicle_from_plant", False):
+        return pc, cfg.replace(vehicle=equivalent_vehicle(pc, cfg.vehicle)), cfg.vehicle
+    return pc, cfg, None
+
+
 def build_config(args, controller: str):
     """ControllerConfig from the preset and the command-line overrides."""
     scenario = args.scenario
@@ -58,6 +85,7 @@ def build_config(args, controller: str):
 
 def configure_parser(p):
     add_config_arguments(p)
+    add_plant_arguments(p)
     p.add_argument("--controller", choices=CONTROLLERS, default="lpv")
     p.add_argument("--duration", type=float, default=None, help="simulated time [s] (default: the scenario's)")
     p.add_argument("--out", required=True, help="output directory")
@@ -116,16 +144,18 @@ def run(args) -> int:
     try:
         reference = make_reference(args.scenario, speed=args.speed)
         cfg, preset = build_config(args, args.controller)
+        plant, cfg, plant_vehicle = build_plant(args, cfg)
     except (ReferenceError, ParameterError, FileNotFoundError) as exc:
         print(f"lpv-mpc sim: error: {exc}", file=sys.stderr)
         return 2
-    result = simulate(reference, cfg, duration=args.duration)
+    result = simulate(reference, cfg, duration=args.duration, plant=plant, plant_vehicle=plant_vehicle)
     out = pathlib.Path(args.out)
-    metrics = write_outputs(result, out, {"preset": preset})
+    metrics = write_outputs(result, out, {"preset": preset, "plant_config": dataclasses.asdict(plant),
+                                          "vehicle_from_plant": bool(args.vehicle_from_plant)})
     if args.plot:
         plot_run(result, out)
     m = metrics
-    print(f"{reference.name} / {cfg.formulation} ({preset} preset, Np={cfg.mpc.horizon}, Nc={cfg.mpc.control_horizon}, "
+    print(f"{reference.name} / {cfg.formulation} on {plant.label()} ({preset} preset, Np={cfg.mpc.horizon}, Nc={cfg.mpc.control_horizon}, "
           f"Ts={cfg.mpc.ts}): cross-track RMS {m['cross_track_rms_m']:.4f} m, max {m['cross_track_max_m']:.4f} m, "
           f"QP failures {m['qp_failures']}, step median {m.get('step_ms_median', float('nan')):.3f} ms"
           + (f"  [{result.aborted}]" if result.aborted else ""))

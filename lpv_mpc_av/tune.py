@@ -24,8 +24,8 @@ import time
 
 import yaml
 
-from lpv_mpc_av.params import (CONTROLLERS, Q_NAMES, R_NAMES, ControllerConfig, ParameterError, Weights,
-                               THESIS_WEIGHTS)
+from lpv_mpc_av.params import (CONTROLLERS, Q_NAMES, R_NAMES, ControllerConfig, ParameterError, PlantConfig,
+                               VehicleParams, Weights, THESIS_WEIGHTS)
 
 LOWER = [0.0] * 8
 UPPER = [50.0, 10.0, 10.0, 10.0, 100.0, 100.0, 1.0, 10.0]  # SPEC.md (thesis Table 4.2)
@@ -43,6 +43,8 @@ class ClosedLoopFitness:
     base: ControllerConfig
     duration: float | None = None
     speed: float | None = None
+    plant: PlantConfig | None = None             # the simulated vehicle (None: the linear plant)
+    plant_vehicle: VehicleParams | None = None   # the bicycle plants' parameters (None: the controller's)
 
     def evaluate(self, x, all_metrics: bool = True) -> dict:
         """Fitness of one closed loop (and, with ``all_metrics``, every metric of lpv-mpc sim)."""
@@ -55,7 +57,7 @@ class ClosedLoopFitness:
             return {"fitness": INVALID_PENALTY, "reason": str(exc)}
         ref = make_reference(self.scenario, speed=self.speed)
         r = simulate(ref, self.base.replace(weights=weights), duration=self.duration, abort_error_m=ABORT_ERROR_M,
-                     compute_metrics=all_metrics)
+                     compute_metrics=all_metrics, plant=self.plant, plant_vehicle=self.plant_vehicle)
         duration = float(ref.sim_time if self.duration is None else self.duration)
         if r.aborted or len(r.inputs) == 0:
             done = float(r.t[-1]) / duration if len(r.t) else 0.0
@@ -79,8 +81,9 @@ def weights_yaml(weights: Weights, comment: str = "") -> str:
 
 
 def configure_parser(p):
-    from lpv_mpc_av.sim_cli import add_config_arguments
+    from lpv_mpc_av.sim_cli import add_config_arguments, add_plant_arguments
     add_config_arguments(p)
+    add_plant_arguments(p)
     p.add_argument("--controller", choices=CONTROLLERS, default="lpv")
     p.add_argument("--swarm", type=int, default=50, help="swarm size (thesis: 50)")
     p.add_argument("--generations", type=int, default=30, help="generations incl. the initial swarm (thesis: 30)")
@@ -109,15 +112,17 @@ def make_evaluator(workers: int | None, dask: str | None):
 
 def tune(args, progress=True):
     from lpv_mpc_av.pso_run import run_pso
-    from lpv_mpc_av.sim_cli import build_config
-    base, preset = build_config(args, args.controller)
+    objective, preset, plant = objective_of(args)
+    base = objective.base
     if args.generations < 1 or args.swarm < 2:
         raise ParameterError("--generations must be >= 1 and --swarm >= 2")
     out = pathlib.Path(args.resume or args.out or f"out/tune/{pathlib.Path(args.scenario).stem}-{args.controller}")
-    objective = ClosedLoopFitness(args.scenario, base, duration=args.duration, speed=args.speed)
     problem = {"scenario": args.scenario, "controller": args.controller, "preset": preset,
                "mpc": dataclasses.asdict(base.mpc), "duration": args.duration,
                "fitness": "thesis: sum of trapezoidal integrals of |state error|"}
+    if not plant.is_default or objective.plant_vehicle is not None:  # absent by default: old checkpoints resume
+        problem["plant"] = dataclasses.asdict(plant)
+        problem["vehicle_from_plant"] = objective.plant_vehicle is not None
     t0 = time.perf_counter()
     with make_evaluator(args.workers, args.dask) as ev:
         result = run_pso(objective, LOWER, UPPER, swarm_size=args.swarm, max_iterations=args.generations - 1,
@@ -126,7 +131,7 @@ def tune(args, progress=True):
     best = Weights.from_vector(result.x)
     check = objective.evaluate(result.x)
     comment = (f"PSO-tuned weights: {args.scenario}, {args.controller} ({preset} preset, Np={base.mpc.horizon}, "
-               f"Nc={base.mpc.control_horizon}, Ts={base.mpc.ts})\n"
+               f"Nc={base.mpc.control_horizon}, Ts={base.mpc.ts}), plant {plant.label()}\n"
                f"swarm {args.swarm}, {args.generations} generations, seed {args.seed}: fitness {result.f:.6g}, "
                f"{result.n_evals} evaluations in {result.elapsed_s:.1f} s")
     (out / "weights.yaml").write_text(weights_yaml(best, comment))
@@ -147,12 +152,17 @@ def run(args) -> int:
         print(f"cross-track RMS {m['cross_track_rms_m']:.4f} m, max {m['cross_track_max_m']:.4f} m")
     thesis = THESIS_WEIGHTS.get(args.scenario)
     if thesis is not None:
-        ref = ClosedLoopFitness(args.scenario, result_base(args)).evaluate(thesis.vector())
+        ref = objective_of(args)[0].evaluate(thesis.vector())
         print(f"thesis weights on the same fitness: {ref['fitness']:.6g}")
     print(f"wrote {out / 'weights.yaml'}, {out / 'history.csv'}, {out / 'convergence.png'}, {out / 'state.json'}")
     return 0
 
 
-def result_base(args):
-    from lpv_mpc_av.sim_cli import build_config
-    return build_config(args, args.controller)[0]
+def objective_of(args):
+    """(ClosedLoopFitness, preset, PlantConfig) of tune's command-line options."""
+    from lpv_mpc_av.sim_cli import build_config, build_plant
+    base, preset = build_config(args, args.controller)
+    plant, base, plant_vehicle = build_plant(args, base)
+    objective = ClosedLoopFitness(args.scenario, base, duration=args.duration, speed=args.speed,
+                                  plant=None if plant.is_default else plant, plant_vehicle=plant_vehicle)
+    return objective, preset, plant

@@ -6,7 +6,7 @@ Parameters are the tuple ``P = (m, Iz, Cf, Cr, lf, lr, mu g)`` (:func:`params_tu
 
 Every user derives from the functions here, so the equations exist in one place:
 
-- :func:`rhs` - the continuous dynamics f(x, u);
+- :func:`rhs` - the continuous dynamics f(x, u) (:func:`body` with linear tyre forces);
 - :func:`lpv` - the thesis's LPV factorisation f = A(Vx, Vy, psi, delta) x + B(delta) u (eq. 4.8),
   its varying entries scaled by a step ``h`` (h = 1: A and B themselves; h = Ts: the Euler
   increments of Ad = I + Ts A, Bd = Ts B, in the form the MPC's kernels add to the identity);
@@ -28,6 +28,7 @@ Jacobian has the same two constants.
 from __future__ import annotations
 
 import os
+import types
 
 from numpy import cos, sin
 
@@ -46,8 +47,16 @@ def _jit(fn):
 
 
 def vectorised(fn):
-    """The uncompiled source of a model function: the same expressions, callable on numpy arrays."""
-    return getattr(fn, "py_func", fn)
+    """The uncompiled source of a model function: the same expressions, callable on numpy arrays
+    (model functions it calls are taken uncompiled too)."""
+    py = getattr(fn, "py_func", None)
+    if py is None:
+        return fn
+    g = dict(py.__globals__)
+    for k, v in py.__globals__.items():
+        if getattr(v, "py_func", None) is not None:
+            g[k] = v.py_func
+    return types.FunctionType(py.__code__, g, py.__name__, py.__defaults__, py.__closure__)
 
 
 def params_tuple(p) -> tuple:
@@ -57,15 +66,12 @@ def params_tuple(p) -> tuple:
 
 
 @_jit
-def rhs(vx, vy, psi, r, delta, a, P):
-    """f(x, u): (Vx', Vy', psi', psidot', X', Y').
-
-    Front and rear lateral tyre forces Fyf = Cf (delta - (Vy + lf r) / Vx),
-    Fyr = -Cr (Vy - lr r) / Vx (linear tyres, small slip angles); rolling resistance mu g."""
+def body(vx, vy, psi, r, delta, a, fyf, fyr, P):
+    """The rigid-body equations of the bicycle given the lateral tyre forces Fyf, Fyr:
+    (Vx', Vy', psi', psidot', X', Y'). Shared by :func:`rhs` (linear tyres) and the plant with
+    Pacejka tyres (av_plant_sim.plants), so the two differ only in their tyres."""
     m, iz, cf, cr, lf, lr, mug = P
     sd, cd = sin(delta), cos(delta)
-    fyf = cf * (delta - (vy + lf * r) / vx)
-    fyr = -cr * (vy - lr * r) / vx
     cp, sp = cos(psi), sin(psi)
     return (a - mug - fyf * sd / m + r * vy,
             (fyr + fyf * cd) / m - r * vx,
@@ -73,6 +79,18 @@ def rhs(vx, vy, psi, r, delta, a, P):
             (lf * fyf * cd - lr * fyr) / iz,
             vx * cp - vy * sp,
             vx * sp + vy * cp)
+
+
+@_jit
+def rhs(vx, vy, psi, r, delta, a, P):
+    """f(x, u): (Vx', Vy', psi', psidot', X', Y').
+
+    Front and rear lateral tyre forces Fyf = Cf (delta - (Vy + lf r) / Vx),
+    Fyr = -Cr (Vy - lr r) / Vx (linear tyres, small slip angles); rolling resistance mu g."""
+    cf, cr, lf, lr = P[2], P[3], P[4], P[5]
+    fyf = cf * (delta - (vy + lf * r) / vx)
+    fyr = -cr * (vy - lr * r) / vx
+    return body(vx, vy, psi, r, delta, a, fyf, fyr, P)
 
 
 @_jit
