@@ -112,7 +112,8 @@ def _descriptor(spec: Spec):
 
 
 def _coerce_override(node, spec: Spec):
-    """Accept integers where a double is declared (``mass: 1500`` in a YAML file)."""
+    """Accept integers where a double is declared (``mass: 1500`` in a YAML file), and where a
+    string is (``plant_params:=2``)."""
     from rclpy.parameter import Parameter
     overrides = getattr(node, "_parameter_overrides", None)
     if not isinstance(overrides, dict) or spec.name not in overrides:
@@ -122,6 +123,8 @@ def _coerce_override(node, spec: Spec):
         overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE, float(p.value))
     elif spec.kind == DOUBLE_ARRAY and p.type_ == Parameter.Type.INTEGER_ARRAY:
         overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in p.value])
+    elif spec.kind == STRING and p.type_ == Parameter.Type.INTEGER:  # plant_params:=2 (a parameter set)
+        overrides[spec.name] = Parameter(spec.name, Parameter.Type.STRING, str(p.value))
 
 
 def declare(node, specs: list[Spec]) -> dict:

@@ -1,0 +1,50 @@
+"""The plant node with a CommonRoad model: a short lock-step run through the three node processes
+equals the ROS-free closed loop on the same plant (1e-9), and a bad plant option is refused."""
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+from av_plant_sim.node import read_trajectory  # noqa: E402
+from lpv_mpc_av import params as P  # noqa: E402
+from lpv_mpc_av.ros_run import run_closed_loop  # noqa: E402
+from lpv_mpc_av.sim import simulate  # noqa: E402
+from reference_publisher.references import make_reference  # noqa: E402
+
+
+def domain(offset: int) -> int:
+    """A test-local ROS domain in 101..200 (the session's is 1..100; never 42)."""
+    return 101 + (os.getpid() + 37 * offset + 23) % 100
+
+
+def test_plant_node_with_commonroad_st_equals_simulate(tmp_path):
+    cfg = P.thesis_preset("u_shape", "lpv")
+    r = run_closed_loop("u_shape", cfg, "lockstep", 5.0, tmp_path, domain_id=domain(0), plant_model="cr-st",
+                        plant_params="2")
+    assert r["ok"], r["error"]
+    assert all(code == 0 for code in r["exit_codes"].values()), r["exit_codes"]
+    given = P.load_ros_params(r["params_files"]["plant"], "plant")
+    assert (given["plant_model"], given["plant_params"]) == ("cr-st", "2")
+    t_ns, states, inputs, aborted = read_trajectory(r["trajectory_csv"])
+    sim = simulate(make_reference("u_shape"), cfg, duration=5.0, plant=P.plant_config("cr-st", "2"))
+    assert not aborted and not sim.aborted
+    assert states.shape == sim.states.shape == (101, 6)
+    assert float(np.max(np.abs(states - sim.states))) <= 1e-9
+    assert float(np.max(np.abs(inputs - sim.inputs))) <= 1e-9
+    # and it is not the linear plant's trajectory
+    lin = simulate(make_reference("u_shape"), cfg, duration=5.0)
+    assert not np.allclose(lin.states, states)
+    assert "cr-st 2 (BMW 320i)" in open(r["logs"]["plant"]).read()
+
+
+def test_plant_node_refuses_a_bad_plant_option():
+    lib = os.path.join(sys.prefix, "lib", "lpv_mpc_av", "plant")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain(1)))
+    out = subprocess.run([lib, "--ros-args", "-p", "plant_model:=cr-st", "-p", "plant_params:=7"],
+                         env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert "plant parameters '7'" in out.stdout + out.stderr
