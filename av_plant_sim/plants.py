@@ -43,6 +43,9 @@ __all__ = ["make_plant", "BicyclePlant", "CommonRoadPlant", "DelayedPlant", "Ode
            "commonroad_parameters", "equivalent_vehicle", "default_substeps"]
 
 NS_PER_S = 1_000_000_000
+# the ODE plants' ``substeps`` count per this much simulated time: a 0.05 s control period gets
+# ``substeps`` RK4 steps, a 5 ms real-time integration step proportionally fewer (at least one)
+SUBSTEP_SPAN = 0.05
 # RK4 substeps per 0.05 s step when the configuration says 0 (measured against 64 substeps over
 # 10 s of tracking-like inputs: ST 1e-5 m, STD 3e-5 m, MB 1e-3 m; STD and MB are stiff: their
 # wheel-speed and tyre dynamics need h <= 3 ms, with 8 substeps STD is 0.4-1 m off)
@@ -54,8 +57,8 @@ def default_substeps(cfg: PlantConfig, caller: int = 4) -> int:
 
 
 class OdePlant(PlantBase):
-    """A plant given by a native continuous state z and its right-hand side, with an optional
-    steering servo; subclasses define ``_f(z, delta, steer_rate, a)``, ``_to_ours(z)`` and
+    """A plant given by a native continuous state z and its right-hand side, integrated with RK4
+    steps of at most SUBSTEP_SPAN / substeps (0.05 s / substeps), with an optional steering servo; subclasses define ``_f(z, delta, steer_rate, a)``, ``_to_ours(z)`` and
     ``_from_ours(x)``. With a servo, z[``steer_index``] is the steering angle and ``_f`` gets
     the servo's steering rate; without, ``_f`` gets the commanded angle."""
     steer_index: int | None = None
@@ -95,13 +98,15 @@ class OdePlant(PlantBase):
     def step(self, u, dt: float) -> np.ndarray:
         self._check_input(u)
         d, a = float(u[0]), float(u[1])
-        h = float(dt) / self.substeps
+        dt = float(dt)
+        n_steps = max(1, math.ceil(dt * self.substeps / SUBSTEP_SPAN - 1e-9))  # h <= SUBSTEP_SPAN / substeps
+        h = dt / n_steps
         h2, h6 = 0.5 * h, h / 6.0
         z = self.z
         n = len(z)
         f = self._deriv
         try:
-            for _ in range(self.substeps):
+            for _ in range(n_steps):
                 k1 = f(list(z), d, a)
                 k2 = f([z[i] + h2 * k1[i] for i in range(n)], d, a)
                 k3 = f([z[i] + h2 * k2[i] for i in range(n)], d, a)

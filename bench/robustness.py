@@ -8,11 +8,14 @@ configured (the thesis's Chevrolet parameters) or, with ``--vehicle-from-plant``
 equivalent linear-tyre parameters. Columns: cross-track RMS / max [m], outcome, p99 of the
 controller step [ms], RMS steering rate of the commands [rad/s].
 
-Usage: python bench/robustness.py [--workers 2] [--scenarios ramp,parabola,u_shape,lane_change]
+Usage: python bench/robustness.py [--workers 2] [--results out/robustness.jsonl] [--scenarios ramp,parabola,u_shape,lane_change]
        [--plants linear,linear-servo-delay,pacejka-dry,pacejka-snow,cr-st,cr-std,cr-mb] [--duration T]
 """
 import argparse
+import concurrent.futures as cf
+import json
 import os
+import sys
 import time
 
 import numpy as np
@@ -66,18 +69,37 @@ def main():
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--plants", default=",".join(PLANTS))
     ap.add_argument("--duration", type=float, default=None, help="simulated time (default: each scenario's)")
+    ap.add_argument("--results", default=None, metavar="FILE.jsonl",
+                    help="append each run's figures here as it completes, and skip the runs already in it")
     args = ap.parse_args()
     from lpv_mpc_av.parallel import ProcessPoolEvaluator
     plants = plant_cases(args.plants.split(","))
     scenarios = args.scenarios.split(",")
     cases = [(p, s, matched, args.duration) for p in plants for s in scenarios for matched in (False, True)]
+    done = []
+    if args.results and os.path.exists(args.results):
+        with open(args.results) as fh:
+            done = [json.loads(line) for line in fh if line.strip()]
+    have = {(r["plant"], r["scenario"], r["matched"]) for r in done}
+    todo = [c for c in cases if (c[0].label(), c[1], c[2]) not in have]
     t0 = time.perf_counter()
+    results = list(done)
     # the evaluators map objectives to floats; these runs return dicts, so use the same pool directly
     with ProcessPoolEvaluator(args.workers) as ev:
-        results = list(ev._executor().map(run_case, cases, chunksize=1))
+        pool = ev._executor()
+        futures = [pool.submit(run_case, c) for c in todo]
+        for fut in cf.as_completed(futures):
+            r = fut.result()
+            results.append(r)
+            print(f"  {len(results)}/{len(cases)}: {r['plant']} / {r['scenario']} / matched {r['matched']}: "
+                  f"max {r['max']:.4f} m, {r['outcome']} ({r['wall_s']:.1f} s)", file=sys.stderr, flush=True)
+            if args.results:
+                with open(args.results, "a") as fh:
+                    fh.write(json.dumps(r) + "\n")
     wall = time.perf_counter() - t0
     by = {(r["plant"], r["scenario"], r["matched"]): r for r in results}
-    print(f"# robustness: lpv (preset auto), {len(cases)} closed loops on {args.workers} workers in {wall:.0f} s")
+    print(f"# robustness: lpv (preset auto), {len(cases)} closed loops ({len(todo)} run now) on {args.workers} "
+          f"workers in {wall:.0f} s")
     print("| plant | scenario | cross-track RMS [m] | max [m] | outcome | p99 step [ms] | steering rate RMS [rad/s] "
           "| matched model: RMS [m] | max [m] | outcome |")
     print("|---|---|---:|---:|---|---:|---:|---:|---:|---|")

@@ -10,3 +10,5 @@ plant:
     mu: 0.02
     g: 9.81
     substeps: 4                # RK4 substeps per control period: < 1e-7 m integration error (test_models)
+    plant_model: linear        # linear | pacejka | cr-st | cr-std | cr-mb (docs/plants.md)
+    plant_params: ""           # a YAML file, a CommonRoad set 1|2|3 or a Pacejka surface ('' = config/plants/<plant_model>.yaml)

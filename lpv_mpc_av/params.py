@@ -332,7 +332,8 @@ PLANT_RANGES = {
     "servo_rate": (0.0, 100.0, "steering servo rate limit [rad/s] (0 = none; CommonRoad: also the model's own "
                                "steering-velocity limits)"),
     "delay": (0.0, 10.0, "actuation delay [s]: a command acts this long after it was given"),
-    "substeps": (0, 10000, "RK4 substeps per integration step (0 = the model's default)"),
+    "substeps": (0, 10000, "RK4 substeps per 0.05 s (0 = the model's default; the compiled linear plant: per "
+                           "integration step, as the plant node's substeps)"),
     "initial_steering": (-1.0, 1.0, "initial steering angle of a servo-driven plant [rad]"),
     "friction": (0.01, 3.0, "pacejka: peak friction coefficient, D = friction * axle load"),
     "pacejka_c": (0.1, 5.0, "pacejka: shape factor C"),
