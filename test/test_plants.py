@@ -391,3 +391,19 @@ def test_pso_objective_on_a_plant_pickles_and_runs_in_a_process_pool():
     assert ev.n_failures == 0 and np.allclose(f, [obj(x) for x in X], rtol=0, atol=0)
     linear = ClosedLoopFitness("ramp", thesis_preset("ramp", "lpv"), duration=3.0)
     assert obj(X[1]) != linear(X[1])
+
+
+def test_short_steps_take_proportionally_fewer_substeps():
+    """The ODE plants' substeps count per 0.05 s: ten 5 ms steps (the real-time node's) integrate
+    like one 50 ms step, and a step never takes less than one RK4 step."""
+    cfg = plant_config("cr-st", "2")
+    a, b = make_plant(cfg, V, X0), make_plant(cfg, V, X0)
+    for k in range(40):
+        u = [0.01 * math.sin(0.2 * k), 0.1]
+        a.step(u, 0.05)
+        for _ in range(10):
+            b.step(u, 0.005)
+    assert np.allclose(a.x, b.x, rtol=0, atol=1e-5)
+    c = make_plant(cfg.replace(substeps=1), V, X0)
+    c.step([0.0, 0.0], 1e-4)
+    assert c.x != tuple(X0)

@@ -48,3 +48,17 @@ def test_plant_node_refuses_a_bad_plant_option():
                          env=env, capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert "plant parameters '7'" in out.stdout + out.stderr
+
+
+def test_lpv_mpc_run_takes_the_plant_options(tmp_path):
+    import json
+    from lpv_mpc_av import procs
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "lpv_mpc_av.cli", "run", "--scenario", "lane_change", "--duration", "1",
+                        "--plant", "pacejka", "--plant-params", "snow", "--out", str(out), "--domain-id",
+                        str(domain(2))], capture_output=True, text=True, timeout=180, env=procs.ros_env(domain(2)))
+    assert r.returncode == 0, r.stdout + r.stderr
+    given = P.load_ros_params(out / "params" / "plant.yaml", "plant")
+    assert (given["plant_model"], given["plant_params"]) == ("pacejka", "snow")
+    assert json.loads((out / "summary.json").read_text())["ok"]
+    assert "pacejka (friction 0.3, C 2, E 1)" in (out / "logs" / "plant.log").read_text()
