@@ -4,6 +4,9 @@ State x = [Vx, Vy, psi, psidot, X, Y], input u = [delta, a]. The plant integrate
 model accurately (classical RK4 with substeps, zero-order-hold input); it never uses the
 controller's Euler discretisation. The model is singular at Vx = 0: :class:`Plant` refuses to
 integrate below ``vx_min_domain`` (default 0.5 m/s) and raises :class:`PlantDomainError`.
+
+:class:`PlantBase` is the interface of every plant; the other plants (Pacejka tyres, the
+CommonRoad models, servo and delay) are in :mod:`av_plant_sim.plants`.
 """
 from __future__ import annotations
 
@@ -12,6 +15,7 @@ import math
 import numpy as np
 
 from lpv_mpc_av.params import VehicleParams
+from lpv_mpc_controller import model
 
 
 class PlantDomainError(RuntimeError):
@@ -19,69 +23,47 @@ class PlantDomainError(RuntimeError):
 
 
 def rhs(x, u, p: VehicleParams) -> tuple:
-    """Continuous dynamics f(x, u) of SPEC.md, as plain floats (fast for a single state)."""
-    vx, vy, psi, r = x[0], x[1], x[2], x[3]
-    delta, a = u[0], u[1]
-    sd, cd = math.sin(delta), math.cos(delta)
-    fyf = p.cornering_front * (delta - (vy + p.lf * r) / vx)
-    fyr = -p.cornering_rear * (vy - p.lr * r) / vx
-    cp, sp = math.cos(psi), math.sin(psi)
-    return (
-        a - p.mu * p.g - fyf * sd / p.mass + r * vy,
-        (fyr + fyf * cd) / p.mass - r * vx,
-        r,
-        (p.lf * fyf * cd - p.lr * fyr) / p.inertia_z,
-        vx * cp - vy * sp,
-        vx * sp + vy * cp,
-    )
+    """Continuous dynamics f(x, u) of SPEC.md (:func:`lpv_mpc_controller.model.rhs`), as plain floats."""
+    return model.rhs(float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(u[0]), float(u[1]),
+                     model.params_tuple(p))
 
 
 def rk4_step(x, u, dt: float, p: VehicleParams, substeps: int = 1) -> tuple:
     """Integrate ``substeps`` classical RK4 steps of size dt/substeps with u held (ZOH).
 
-    Written out on plain floats (the closed loop calls it 2,800 times per U-shape run); the
-    arithmetic is exactly that of :func:`rhs`."""
-    h = dt / substeps
-    h2, h6 = 0.5 * h, h / 6.0
-    delta, a = float(u[0]), float(u[1])
-    m, iz, cf, cr, lf, lr = p.mass, p.inertia_z, p.cornering_front, p.cornering_rear, p.lf, p.lr
-    sd, cd = math.sin(delta), math.cos(delta)
-    mug = p.mu * p.g
-    sin, cos = math.sin, math.cos
-
-    def f(vx, vy, psi, r):
-        fyf = cf * (delta - (vy + lf * r) / vx)
-        fyr = -cr * (vy - lr * r) / vx
-        cp, sp = cos(psi), sin(psi)
-        return (a - mug - fyf * sd / m + r * vy, (fyr + fyf * cd) / m - r * vx, r,
-                (lf * fyf * cd - lr * fyr) / iz, vx * cp - vy * sp, vx * sp + vy * cp)
-
-    x0, x1, x2, x3, x4, x5 = (float(v) for v in x)
-    for _ in range(substeps):
-        k1 = f(x0, x1, x2, x3)
-        k2 = f(x0 + h2 * k1[0], x1 + h2 * k1[1], x2 + h2 * k1[2], x3 + h2 * k1[3])
-        k3 = f(x0 + h2 * k2[0], x1 + h2 * k2[1], x2 + h2 * k2[2], x3 + h2 * k2[3])
-        k4 = f(x0 + h * k3[0], x1 + h * k3[1], x2 + h * k3[2], x3 + h * k3[3])
-        x0 += h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-        x1 += h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-        x2 += h6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
-        x3 += h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
-        x4 += h6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
-        x5 += h6 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
-    return (x0, x1, x2, x3, x4, x5)
+    :func:`lpv_mpc_controller.model.rk4`, compiled where numba is present (the closed loop calls
+    it 2,800 times per U-shape run)."""
+    return model.rk4(float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]), float(x[5]),
+                     float(u[0]), float(u[1]), float(dt), int(substeps), model.params_tuple(p))
 
 
-class Plant:
-    """The simulated vehicle: holds the state and advances it by one control period at a time."""
+class PlantBase:
+    """The plant interface every simulated vehicle implements (used by ``lpv_mpc_av.sim``, the
+    plant node and PSO through :func:`av_plant_sim.plants.make_plant`):
 
-    def __init__(self, vehicle: VehicleParams, x0, *, substeps: int = 4, vx_min_domain: float = 0.5):
-        if int(substeps) != substeps or substeps < 1:
-            raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
-        self.vehicle = vehicle
-        self.substeps = int(substeps)
-        self.vx_min_domain = float(vx_min_domain)
-        self.x = tuple(float(v) for v in x0)
-        self._check(self.x)
+    - ``x``: the state as our tuple (Vx, Vy, psi, psidot, X, Y) at the centre of gravity: body
+      velocities, yaw, yaw rate, position in the map frame. This is what goes into
+      nav_msgs/Odometry (``ros_conv.state_msg``: pose = (X, Y, psi), twist in the body frame =
+      (Vx, Vy, psidot)); ``state`` is the same as an array;
+    - ``step(u, dt)``: advance ``dt`` seconds with the command u = (delta [rad], a [m/s^2]) held;
+      returns the new ``state``; raises :class:`PlantDomainError` when the state leaves the
+      closed loop's domain (Vx below ``vx_min_domain``, non-finite) and ValueError for a
+      non-finite command;
+    - ``reset(x0)``: start again from our state x0 (inner states, servo, delay line included).
+    """
+    name = "plant"
+    vx_min_domain = 0.5
+    x: tuple = ()
+
+    def reset(self, x0) -> None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def step(self, u, dt: float) -> np.ndarray:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    @property
+    def state(self) -> np.ndarray:
+        return np.array(self.x)
 
     def _check(self, x):
         if not all(math.isfinite(v) for v in x):
@@ -90,15 +72,39 @@ class Plant:
             raise PlantDomainError(
                 f"Vx = {x[0]:.3f} m/s is below {self.vx_min_domain} m/s: the bicycle model is singular at Vx = 0")
 
-    def step(self, u, dt: float) -> np.ndarray:
-        """Advance by ``dt`` seconds with the command ``u`` = (delta, a) held; returns the new state."""
+    @staticmethod
+    def _check_input(u):
         if not (math.isfinite(u[0]) and math.isfinite(u[1])):
             raise ValueError(f"plant input is not finite: {tuple(u)}")
-        x = rk4_step(self.x, u, dt, self.vehicle, self.substeps)
+
+
+class Plant(PlantBase):
+    """The controller's own model as the plant: the linear-tyre bicycle, compiled RK4
+    (:func:`lpv_mpc_controller.model.rk4`); holds the state and advances it one period at a time."""
+    name = "linear"
+
+    def __init__(self, vehicle: VehicleParams, x0, *, substeps: int = 4, vx_min_domain: float = 0.5):
+        if int(substeps) != substeps or substeps < 1:
+            raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+        self.vehicle = vehicle
+        self._P = model.params_tuple(vehicle)
+        self.substeps = int(substeps)
+        self.vx_min_domain = float(vx_min_domain)
+        self.reset(x0)
+
+    def reset(self, x0) -> None:
+        x = tuple(float(v) for v in x0)
+        if len(x) != 6:
+            raise ValueError(f"a state has 6 entries [Vx, Vy, psi, psidot, X, Y], got {len(x)}")
+        self._check(x)
+        self.x = x
+
+    def step(self, u, dt: float) -> np.ndarray:
+        """Advance by ``dt`` seconds with the command ``u`` = (delta, a) held; returns the new state."""
+        self._check_input(u)
+        x = self.x
+        x = model.rk4(x[0], x[1], x[2], x[3], x[4], x[5], float(u[0]), float(u[1]), float(dt), self.substeps,
+                      self._P)
         self._check(x)
         self.x = x
         return np.array(x)
-
-    @property
-    def state(self) -> np.ndarray:
-        return np.array(self.x)

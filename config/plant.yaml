@@ -12,3 +12,5 @@ plant:
     substeps: 4                # RK4 substeps per control period: < 1e-7 m integration error (test_models)
     # message type it takes on control/command: joint_state | ackermann | autoware (docs/commands.md)
     command_type: joint_state
+    plant_model: linear        # linear | pacejka | cr-st | cr-std | cr-mb (docs/plants.md)
+    plant_params: ""           # a YAML file, a CommonRoad set 1|2|3 or a Pacejka surface ('' = config/plants/<plant_model>.yaml)
