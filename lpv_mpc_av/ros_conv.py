@@ -34,7 +34,7 @@ from reference_publisher.sampling import Waypoints
 __all__ = ["STATE", "COMMAND", "REFERENCE", "FULL_PATH", "PREDICTED", "DIAGNOSTICS", "CLOCK",
            "COMMAND_NAMES", "MAP_FRAME", "BASE_FRAME", "ConversionError",
            "stamp_ns", "set_stamp", "clock_msg", "state_msg", "state_from_msg", "command_msg",
-           "command_from_msg", "encode_path", "decode_path", "waypoints_from_path", "path_msg",
+           "command_from_msg", "encode_path", "decode_path", "path_frame", "waypoints_from_path", "path_msg",
            "diagnostic_array", "diagnostic_values"]
 
 COMMAND_NAMES = (STEERING_NAME, ACCEL_NAME)
@@ -191,6 +191,22 @@ def decode_path(buf: bytes) -> Waypoints:
     except struct.error as exc:
         raise ConversionError(f"malformed nav_msgs/Path: {exc}") from None
     return Waypoints(t_ns=t, x=x, y=y, yaw=yaw)
+
+
+def path_frame(buf: bytes) -> str:
+    """header.frame_id of a serialized nav_msgs/Path (ConversionError if malformed)."""
+    buf = bytes(buf)
+    if buf[:2] != _CDR_LE[:2]:
+        from rclpy.serialization import deserialize_message
+        return deserialize_message(buf, Path).header.frame_id
+    try:
+        (slen,) = _U32.unpack_from(buf, 4 + 8)
+        raw = buf[16:16 + slen]
+        if slen == 0 or len(raw) != slen:
+            raise ConversionError("malformed nav_msgs/Path: truncated frame_id")
+        return raw[:-1].decode("utf-8")
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise ConversionError(f"malformed nav_msgs/Path frame_id: {exc}") from None
 
 
 def waypoints_from_path(m: Path) -> Waypoints:

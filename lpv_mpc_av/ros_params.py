@@ -19,6 +19,7 @@ from lpv_mpc_av import params as P
 EXIT_OK = 0
 EXIT_RUNTIME = 1
 EXIT_CONFIG = 2
+EXIT_RUN_FAILED = 3  # the run itself failed (the plant diverged or left the model's domain)
 
 # ``-h``/``--help`` text lists these; nodes fill it from their specs.
 DOUBLE, INTEGER, STRING, BOOL, DOUBLE_ARRAY = "double", "integer", "string", "bool", "double[]"
@@ -111,17 +112,31 @@ def _descriptor(spec: Spec):
     return d
 
 
-def _coerce_override(node, spec: Spec):
-    """Accept integers where a double is declared (``mass: 1500`` in a YAML file)."""
-    from rclpy.parameter import Parameter
-    overrides = getattr(node, "_parameter_overrides", None)
-    if not isinstance(overrides, dict) or spec.name not in overrides:
-        return
-    p = overrides[spec.name]
-    if spec.kind == DOUBLE and p.type_ == Parameter.Type.INTEGER:
-        overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE, float(p.value))
-    elif spec.kind == DOUBLE_ARRAY and p.type_ == Parameter.Type.INTEGER_ARRAY:
-        overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in p.value])
+def _declare_coerced(node, spec: Spec):
+    """Declare ``spec`` when its override has another type than its default: an integer (array)
+    given for a double (array) (``mass: 1500`` in a YAML file, ``q_diag:=[1, 2, 3, 4, 5, 6]``)
+    is accepted as the same value in floating point; anything else is a ConfigError.
+
+    Public rclpy API only: the override is read by declaring the name once with a dynamically
+    typed, writable descriptor, then undeclared and declared for good with the coerced value
+    (``ignore_override=True``) and the real descriptor (type, range, read-only)."""
+    from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.exceptions import InvalidParameterValueException
+    probe = node.declare_parameter(spec.name, None, ParameterDescriptor(dynamic_typing=True))
+    value = probe.value
+    node.undeclare_parameter(spec.name)
+    coerced = None
+    if spec.kind == DOUBLE and isinstance(value, int) and not isinstance(value, bool):
+        coerced = float(value)
+    elif spec.kind == DOUBLE_ARRAY and value is not None and not isinstance(value, (str, bytes)) and \
+            all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+        coerced = [float(v) for v in value]
+    if coerced is None:
+        raise ConfigError(f"parameter {spec.name}: wrong type: expected {spec.kind}, got {value!r}")
+    try:
+        return node.declare_parameter(spec.name, coerced, _descriptor(spec), ignore_override=True)
+    except InvalidParameterValueException as exc:
+        raise ConfigError(f"parameter {spec.name}: {_reason(exc)}") from None
 
 
 def declare(node, specs: list[Spec]) -> dict:
@@ -130,13 +145,14 @@ def declare(node, specs: list[Spec]) -> dict:
     from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
     values = {}
     for spec in specs:
-        _coerce_override(node, spec)
         try:
             p = node.declare_parameter(spec.name, spec.default, _descriptor(spec))
         except InvalidParameterValueException as exc:
             raise ConfigError(f"parameter {spec.name}: {_reason(exc)}") from None
         except InvalidParameterTypeException as exc:
-            raise ConfigError(f"parameter {spec.name}: {exc}") from None
+            if spec.kind not in (DOUBLE, DOUBLE_ARRAY):
+                raise ConfigError(f"parameter {spec.name}: {exc}") from None
+            p = _declare_coerced(node, spec)
         v = p.value
         if spec.choices and v not in spec.choices:
             raise ConfigError(f"parameter {spec.name} = {v!r} is not one of {', '.join(spec.choices)}")
@@ -159,30 +175,19 @@ def controller_config(values: dict) -> P.ControllerConfig:
         raise ConfigError(str(exc)) from None
 
 
-def weights_callback(node, get_current, on_change):
-    """An on-set-parameters callback validating q_diag / r_diag through params.Weights.
-
-    ``get_current()`` returns the Weights in force; ``on_change(weights)`` applies accepted ones.
-    Anything else passes through (ranges and read-only are enforced by rclpy)."""
-    from rcl_interfaces.msg import SetParametersResult
-
-    def callback(parameters):
-        names = {p.name: p for p in parameters}
-        if "q_diag" not in names and "r_diag" not in names:
-            return SetParametersResult(successful=True)
-        cur = get_current()
-        try:
-            q = list(names["q_diag"].value) if "q_diag" in names else list(cur.q)
-            r = list(names["r_diag"].value) if "r_diag" in names else list(cur.r)
-            w = P.Weights(q=tuple(q), r=tuple(r))
-        except (P.ParameterError, TypeError, ValueError) as exc:
-            node.get_logger().warning(f"refused weights: {exc}")
-            return SetParametersResult(successful=False, reason=str(exc))
-        on_change(w)
-        node.get_logger().info(f"weights changed: q_diag = {list(w.q)}, r_diag = {list(w.r)}")
-        return SetParametersResult(successful=True)
-
-    return callback
+def weights_from_parameters(parameters, current: P.Weights) -> P.Weights | None:
+    """The Weights that setting ``parameters`` (rclpy Parameters) would put in force, or None
+    when they touch neither q_diag nor r_diag. ConfigError with params.Weights' own reason when
+    the new values are refused (for an on-set-parameters callback: validate, do not apply)."""
+    names = {p.name: p for p in parameters}
+    if "q_diag" not in names and "r_diag" not in names:
+        return None
+    try:
+        q = list(names["q_diag"].value) if "q_diag" in names else list(current.q)
+        r = list(names["r_diag"].value) if "r_diag" in names else list(current.r)
+        return P.Weights(q=tuple(float(v) for v in q), r=tuple(float(v) for v in r))
+    except (P.ParameterError, TypeError, ValueError) as exc:
+        raise ConfigError(str(exc)) from None
 
 
 # ------------------------------------------------------------------ life cycle
@@ -200,8 +205,11 @@ def make_executor(context):
 
 
 def node_main(node_name: str, doc: str, specs: list[Spec], factory, argv=None) -> int:
-    """Run one node: ``factory(context, stop) -> node`` builds it (ConfigError for bad
-    configuration); the node may set ``node.exit_code`` to end the spin loop. Returns the exit code."""
+    """Run one node. ``factory`` builds it: a Node subclass or a function, called as
+    ``factory(context, stop)`` (a class takes them as its first two constructor arguments);
+    ConfigError means bad configuration (EXIT_CONFIG). The node may set ``node.exit_code`` to
+    end the spin loop. An exception escaping a callback is logged with its traceback and ends
+    the node with EXIT_RUNTIME. Returns the exit code."""
     argv = list(sys.argv if argv is None else argv)
     user = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
     if "-h" in user or "--help" in user:
@@ -226,6 +234,11 @@ def node_main(node_name: str, doc: str, specs: list[Spec], factory, argv=None) -
             from rclpy.logging import get_logger
             get_logger(node_name).error(f"bad configuration: {exc}")
             return EXIT_CONFIG
+        except Exception:  # noqa: BLE001 - one clear log line and a runtime-error exit
+            import traceback
+            from rclpy.logging import get_logger
+            get_logger(node_name).error(f"could not start: {traceback.format_exc()}")
+            return EXIT_RUNTIME
         executor = make_executor(context)
         executor.add_node(node)
         # Start-up objects (rclpy, numpy, numba, the node itself) live as long as the process:
@@ -234,8 +247,15 @@ def node_main(node_name: str, doc: str, specs: list[Spec], factory, argv=None) -
         # No gc.collect() first: the node's subscriptions exist already, and messages arriving
         # during a 30-100 ms collection before the first spin can overflow their queues.
         gc.freeze()
-        while not stop.is_set() and getattr(node, "exit_code", None) is None and context.ok():
-            executor.spin_once(timeout_sec=0.2)
+        try:
+            while not stop.is_set() and getattr(node, "exit_code", None) is None and context.ok():
+                executor.spin_once(timeout_sec=0.2)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            raise
+        except Exception:  # noqa: BLE001 - a callback raised: log it, exit with EXIT_RUNTIME
+            import traceback
+            node.get_logger().error(f"unexpected error, shutting down: {traceback.format_exc()}")
+            node.exit_code = EXIT_RUNTIME
         code = getattr(node, "exit_code", None)
         if code is None:
             code = EXIT_OK

@@ -1,7 +1,8 @@
 """The nodes one at a time, as processes over DDS on loopback, driven by a test-side node.
 
-- bad input to the controller (NaN/Inf state, stale state, out-of-order stamps, empty / one-pose /
-  past path) gives a diagnostic ERROR or WARN and the safe command, never a crash or a NaN;
+- bad input to the controller (NaN/Inf state, stale state, empty / one-pose / past path) gives a
+  diagnostic ERROR and the safe command, never a crash or a NaN; an out-of-order state is dropped
+  (WARN, no command);
 - q_diag / r_diag change at run time through /controller/set_parameters; bad values are refused
   with the dataclass's reason; read-only parameters stay;
 - lock-step: no command until a reference window covers the horizon, a re-sent state gets the
@@ -48,7 +49,8 @@ def wait_for(pred, timeout=5.0, period=0.02):
 class Probe(SpinningNode):
     """Test-side node: publishes states and paths to the controller, collects its output."""
 
-    def __init__(self, domain_id: int):
+    def __init__(self, domain_id: int, ns: str = ""):
+        self.ns = ns  # the controller's namespace ("" or "/car1")
         super().__init__("probe", domain_id, period=0.05)
 
     def setup(self):
@@ -62,13 +64,20 @@ class Probe(SpinningNode):
         deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.state_pub = self.node.create_publisher(Odometry, C.STATE, deep)
-        self.path_pub = self.node.create_publisher(Path, C.REFERENCE, latched)
+        from rosgraph_msgs.msg import Clock
+        ns = self.ns
+        self.topic = {k: ns + "/" + getattr(C, k).lstrip("/") for k in ("STATE", "REFERENCE", "COMMAND")}
+        self.topic["DEBUG"] = ns + "/controller/debug"
+        self.state_pub = self.node.create_publisher(Odometry, self.topic["STATE"], deep)
+        self.path_pub = self.node.create_publisher(Path, self.topic["REFERENCE"], latched)
+        self.clock_pub = self.node.create_publisher(Clock, "/clock", QoSProfile(depth=1))
         self.lock = threading.Lock()
         self.commands = []   # (stamp_ns, [delta, a], positions as sent)
-        self.diags = []      # (level, message, values)
-        self.node.create_subscription(JointState, C.COMMAND, self._on_command, deep)
-        self.node.create_subscription(DiagnosticArray, C.DIAGNOSTICS, self._on_diag, deep)
+        self.diags = []      # per-step figures on controller/debug: (level, message, values)
+        self.statuses = []   # /diagnostics: (name, level, message, values)
+        self.node.create_subscription(JointState, self.topic["COMMAND"], self._on_command, deep)
+        self.node.create_subscription(DiagnosticArray, self.topic["DEBUG"], self._on_diag, deep)
+        self.node.create_subscription(DiagnosticArray, C.DIAGNOSTICS, self._on_status, deep)
 
     def _on_command(self, m):
         with self.lock:
@@ -78,15 +87,30 @@ class Probe(SpinningNode):
         with self.lock:
             self.diags.extend(self.C.diagnostic_values(m))
 
+    def _on_status(self, m):
+        with self.lock:
+            for st, (lvl, msg, vals) in zip(m.status, self.C.diagnostic_values(m)):
+                self.statuses.append((st.name, lvl, msg, vals))
+
+    def status_with(self, text, level=None, timeout=5.0):
+        """The first /diagnostics status whose message contains ``text`` (and has ``level``)."""
+        def find():
+            with self.lock:
+                return next((s for s in self.statuses if text in s[2] and (level is None or s[1] == level)), None)
+        return wait_for(find, timeout)
+
+    def publish_clock(self, t_ns):
+        self.clock_pub.publish(self.C.clock_msg(t_ns))
+
     def connected(self) -> bool:
         return (self.state_pub.get_subscription_count() >= 1 and self.path_pub.get_subscription_count() >= 1
-                and self.node.count_publishers(self.C.COMMAND) >= 1)
+                and self.node.count_publishers(self.topic["COMMAND"]) >= 1)
 
-    def publish_state(self, t_ns, x):
-        self.state_pub.publish(self.C.state_msg(t_ns, x))
+    def publish_state(self, t_ns, x, frame_id="map"):
+        self.state_pub.publish(self.C.state_msg(t_ns, x, frame_id))
 
-    def publish_path(self, t_ns, x, y, yaw):
-        self.path_pub.publish(self.C.path_msg(np.asarray(t_ns, dtype=np.int64), x, y, yaw))
+    def publish_path(self, t_ns, x, y, yaw, frame_id="map"):
+        self.path_pub.publish(self.C.path_msg(np.asarray(t_ns, dtype=np.int64), x, y, yaw, frame_id))
 
     def answer(self, t_ns, timeout=3.0):
         """(command positions, (level, message, values)) answering the state stamped t_ns."""
@@ -111,12 +135,12 @@ class Probe(SpinningNode):
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
         req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
-        return self.call(SetParameters, "/controller/set_parameters", req).results
+        return self.call(SetParameters, f"{self.ns}/controller/set_parameters", req).results
 
     def get_params(self, *names):
         from rcl_interfaces.srv import GetParameters
         from rclpy.parameter import parameter_value_to_python
-        res = self.call(GetParameters, "/controller/get_parameters", GetParameters.Request(names=list(names)))
+        res = self.call(GetParameters, f"{self.ns}/controller/get_parameters", GetParameters.Request(names=list(names)))
         out = []
         for v in res.values:
             py = parameter_value_to_python(v)
@@ -198,22 +222,26 @@ def test_bad_input_gives_diagnostic_and_safe_command(realtime_controller):
             probe.publish_state(t, x)
         cases.append((t, 2, "not finite"))
         probe.answer(t)
-    # 3. a state older than the timeout
-    time.sleep(0.06)
-    t = fresh() - 2 * NS_PER_S
-    probe.publish_state(t, on_path_state(t, origin))
-    cases.append((t, 2, "old"))
-    probe.answer(t)
-    # 4. out-of-order stamps: a good state, then one stamped before it
+    # 3. a state older than the timeout (but newer than the latest one: the ordering rule passes)
     time.sleep(0.06)
     t_good = fresh()
     probe.publish_state(t_good, on_path_state(t_good, origin))
     probe.answer(t_good)
-    time.sleep(0.06)
-    t = t_good - 100_000_000
+    time.sleep(1.0)
+    t = t_good + 1_000_000  # ~1 s old when it arrives; state_timeout is 0.5 s
     probe.publish_state(t, on_path_state(t, origin))
-    cases.append((t, 1, "not after the previous"))
+    cases.append((t, 2, "old"))
     probe.answer(t)
+    # 4. out-of-order: a state stamped before the latest one is dropped (WARN, counted, no command)
+    time.sleep(0.06)
+    t_good = fresh()
+    probe.publish_state(t_good, on_path_state(t_good, origin))
+    probe.answer(t_good)
+    t_old = t_good - 100_000_000
+    probe.publish_state(t_old, on_path_state(t_old, origin))
+    st = probe.status_with(f"{t_old / NS_PER_S:.3f} s is older than the latest", level=1)
+    assert st, probe.statuses[-5:]
+    assert int(st[3]["out_of_order"]) >= 1
     # 5. unusable paths: empty, one pose, entirely in the past
     now = fresh()
     for pth, reason in ((straight_path(now, now - 1), "at least 2 poses"),
@@ -245,6 +273,8 @@ def test_bad_input_gives_diagnostic_and_safe_command(realtime_controller):
         assert all(all(math.isfinite(v) for v in c[1]) for c in probe.commands), "a NaN went on the wire"
     assert ctl.popen.poll() is None, "the controller died:\n" + ctl.log_text()
     assert int(values["safe_count"]) >= len(cases)
+    with probe.lock:
+        assert not [c for c in probe.commands if c[0] == t_old], "an out-of-order state was answered"
 
 
 def test_weights_change_at_run_time(realtime_controller):
@@ -288,11 +318,14 @@ def test_lockstep_waits_for_a_covering_reference(tmp_path):
         t = 5 * NS_PER_S
         # covers [t, t + 0.2 s] only: the horizon needs t + 11 Ts = t + 0.55 s
         probe.publish_path(*straight_path(t - NS_PER_S, t + 200_000_000, origin_ns=origin))
+        probe.publish_clock(t)
         time.sleep(0.3)
         probe.publish_state(t, on_path_state(t, origin))
         time.sleep(1.5)
         with probe.lock:
             assert not probe.commands, "a lock-step command was computed from a path short of the horizon"
+        # the wait is reported: WARN naming what is missing
+        assert probe.status_with("no command yet: waiting for a reference covering", level=1), probe.statuses[-3:]
         probe.publish_path(*straight_path(t - NS_PER_S, t + 4 * NS_PER_S, origin_ns=origin))
         (stamp, u, _n), (level, msg, _v) = probe.answer(t, timeout=5.0)
         assert level == 0, msg
@@ -330,8 +363,8 @@ def test_nodes_stay_on_loopback_and_stop_cleanly(tmp_path):
     dom = domain(3)
     common = ["-p", "scenario:=ramp"]
     ref = start_node("reference", common + ["-p", "use_sim_time:=true"], dom, tmp_path)
-    ctl = start_node("controller", ["-p", "use_sim_time:=true", "-p", "horizon:=10", "-p", "control_horizon:=10"],
-                     dom, tmp_path)
+    ctl = start_node("controller", ["-p", "mode:=lockstep", "-p", "use_sim_time:=true", "-p", "horizon:=10",
+                                    "-p", "control_horizon:=10"], dom, tmp_path)
     plant = start_node("plant", common + ["-p", "duration:=5000.0"], dom, tmp_path)
     nodes = [ref, ctl, plant]
     try:
