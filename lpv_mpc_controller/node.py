@@ -224,6 +224,7 @@ class ControllerNode(rclpy.node.Node):
         # inputs and state
         self.waypoints = None
         self.path_frame_id = None
+        self.last_raw_path = None
         self.pending: StateIn | None = None   # lockstep: the state waiting for its command
         self.latest: StateIn | None = None    # realtime: the latest accepted state
         self.held: StateIn | None = None      # a state received before the first /clock
@@ -239,7 +240,7 @@ class ControllerNode(rclpy.node.Node):
                   "deadline_misses": 0, "resent": 0, "waits": 0, "wait_timeouts": 0, "bad_paths": 0,
                   "weight_changes": 0, "no_new_state": 0, "states": 0, "paths": 0, "out_of_order": 0,
                   "duplicates": 0, "future_states": 0, "superseded": 0, "frame_errors": 0,
-                  "internal_errors": 0, "qos_incompatible": 0, "status_published": 0}
+                  "internal_errors": 0, "qos_incompatible": 0, "status_published": 0, "duplicate_paths": 0}
         self.latency_ms = math.nan
         self.latency_max_ms = 0.0
         self.step_ms_max = 0.0
@@ -252,6 +253,7 @@ class ControllerNode(rclpy.node.Node):
         self.last_status_node_ns = None
         self.last_status_wall = -math.inf
         self.status_dirty = False
+        self.last_warn = self.last_error = ""  # the latest of each (a status shows only the current one)
         self.log_last: dict[str, float] = {}
         # parameters: validated on set, applied after set (registered after the declarations)
         self.add_on_set_parameters_callback(self._validate_parameters)
@@ -374,13 +376,18 @@ class ControllerNode(rclpy.node.Node):
         """A condition: becomes the current status; logged (WARN/ERROR, throttled per kind)."""
         if log and level != OK:
             self._log(level, key, message)
+        if level == WARN:
+            self.last_warn = message
+        elif level >= ERROR:
+            self.last_error = message
         self.level, self.message = level, message
         if level != self.published_level:
             self.publish_status(immediate=True)
 
     def _status_values(self) -> dict:
         vals = {"mode": self.mode, "formulation": self.cfg.formulation,
-                "waiting_for": self.wait_reason or "", "latency_ms": self.latency_ms,
+                "waiting_for": self.wait_reason or "", "last_warn": self.last_warn, "last_error": self.last_error,
+                "latency_ms": self.latency_ms,
                 "latency_max_ms": self.latency_max_ms, "step_ms_max": self.step_ms_max,
                 "solve_ms_mean": self.solve_ms_sum / max(1, self.n["steps"])}
         vals.update({k: self.n[k] for k in ("steps", "ok", "warn", "error", "safe", "fallback", "qp_failures",
@@ -507,6 +514,10 @@ class ControllerNode(rclpy.node.Node):
         return int(round(tol * NS_PER_S))
 
     def on_path(self, raw: bytes):
+        if raw == self.last_raw_path:  # the same message through the late-joiner subscription
+            self.n["duplicate_paths"] += 1
+            return
+        self.last_raw_path = raw
         try:
             self.faults.maybe_raise("path")
             wp = C.decode_path(raw)

@@ -3,7 +3,7 @@
 Lock-step runs must reproduce the ROS-free closed loop (lpv_mpc_av.sim.simulate) to 1e-9 in every
 state and input, and track like the thesis (LPV-MPC with the thesis's weights): cross-track
 below 0.01 m on the ramp and the parabola, below 0.15 m on the U-shape, over the full runs.
-A real-time run of 20 s at 20 Hz must report zero deadline misses on /diagnostics.
+A real-time run of 20 s at 20 Hz must report zero deadline misses (per-step figures on controller/debug).
 """
 import os
 import time
@@ -91,7 +91,7 @@ class DiagnosticsListener(SpinningNode):
         from lpv_mpc_av.ros_conv import diagnostic_values
         self.values = []
         self.node.create_subscription(
-            DiagnosticArray, "/diagnostics", lambda m: self.values.extend(diagnostic_values(m)),
+            DiagnosticArray, "/controller/debug", lambda m: self.values.extend(diagnostic_values(m)),
             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
 
 

@@ -99,8 +99,12 @@ class Probe(SpinningNode):
                 return next((s for s in self.statuses if text in s[2] and (level is None or s[1] == level)), None)
         return wait_for(find, timeout)
 
-    def publish_clock(self, t_ns):
-        self.clock_pub.publish(self.C.clock_msg(t_ns))
+    def publish_clock(self, t_ns, subscribers=1):
+        """/clock (a controller under use_sim_time subscribes twice until its first clock)."""
+        wait_for(lambda: self.clock_pub.get_subscription_count() >= subscribers, 10.0)
+        for _ in range(3):  # best effort: a message sent while the reader still matches may be lost
+            self.clock_pub.publish(self.C.clock_msg(t_ns))
+            time.sleep(0.05)
 
     def connected(self) -> bool:
         return (self.state_pub.get_subscription_count() >= 1 and self.path_pub.get_subscription_count() >= 1
@@ -318,7 +322,7 @@ def test_lockstep_waits_for_a_covering_reference(tmp_path):
         t = 5 * NS_PER_S
         # covers [t, t + 0.2 s] only: the horizon needs t + 11 Ts = t + 0.55 s
         probe.publish_path(*straight_path(t - NS_PER_S, t + 200_000_000, origin_ns=origin))
-        probe.publish_clock(t)
+        probe.publish_clock(t, subscribers=2)
         time.sleep(0.3)
         probe.publish_state(t, on_path_state(t, origin))
         time.sleep(1.5)
