@@ -26,6 +26,7 @@ a step gives the safe command, an ERROR and an ``internal_errors`` count; the no
 """
 from __future__ import annotations
 
+import collections
 import json
 import math
 import os
@@ -60,6 +61,8 @@ MODES = (REALTIME, LOCKSTEP)
 LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR"}
 COMPONENT = "mpc"                 # /diagnostics status: "<fully qualified node name>: mpc"
 FAULT_ENV = "LPV_MPC_CONTROLLER_FAULT"
+HELD_MAX = 1000                   # states kept while waiting for the first /clock or a reference
+PATHS_KEPT = 64                   # lockstep: recent paths searched for one covering a queued state
 
 
 def _rel(name: str) -> str:
@@ -224,10 +227,12 @@ class ControllerNode(rclpy.node.Node):
         # inputs and state
         self.waypoints = None
         self.path_frame_id = None
+        self.recent_paths = collections.deque(maxlen=PATHS_KEPT)  # lockstep: (waypoints, frame), newest last
+        self.step_path = None                 # the (waypoints, frame) the current step uses
         self.last_raw_path = None
-        self.pending: StateIn | None = None   # lockstep: the state waiting for its command
+        self.queue: list[StateIn] = []        # lockstep: states waiting for their command, oldest first
         self.latest: StateIn | None = None    # realtime: the latest accepted state
-        self.held: StateIn | None = None      # a state received before the first /clock
+        self.held: list[StateIn] = []         # states received before the first /clock, in order
         self.latest_stamp = None              # newest accepted state stamp (ordering rule)
         self.last_used = None                 # stamp of the latest state a command answered
         self.last_cmd = None
@@ -434,6 +439,12 @@ class ControllerNode(rclpy.node.Node):
                 ClockMsg, "/clock", self.on_first_clock,
                 QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True)
 
+    def release_held(self):
+        """The clock is there: judge the held states in the order they came."""
+        held, self.held = self.held, []
+        for s in held:
+            self.consider_state(s)
+
     def on_first_clock(self, raw):
         if self.clock_seen:
             return
@@ -445,9 +456,7 @@ class ControllerNode(rclpy.node.Node):
         except Exception:  # noqa: BLE001 - the floor is only an aid
             pass
         try:
-            if self.held is not None:
-                s, self.held = self.held, None
-                self.consider_state(s)
+            self.release_held()
         except Exception as exc:  # noqa: BLE001
             self.internal_error("clock callback", exc)
 
@@ -475,18 +484,24 @@ class ControllerNode(rclpy.node.Node):
                        f"{_fmt_s(self.latest_stamp)}: dropped (out of order)")
             return
         if self.latest_stamp is not None and t_ns == self.latest_stamp:
-            if self.pending is not None and self.pending.t_ns == t_ns:  # re-sent while it waits
-                self.pending.t_recv = s.t_recv
-                self.pending.x = s.x
+            if self.queue and self.queue[-1].t_ns == t_ns:  # re-sent while it waits
+                self.queue[-1].t_recv = s.t_recv
                 self.try_lockstep()
             else:
                 self.n["duplicates"] += 1
             return
         now_ns = max(self.get_clock().now().nanoseconds, self.clock_floor_ns if self.sim_time else 0)
         if not self.clock_ready():
-            if self.held is not None and self.held.t_ns == t_ns:
-                s.t_first = self.held.t_first
-            self.held = s
+            same = next((h for h in self.held if h.t_ns == t_ns), None)
+            if same is not None:  # re-sent: keep its first receive time
+                same.x, same.t_recv = s.x, s.t_recv
+            else:
+                self.held.append(s)
+                if len(self.held) > HELD_MAX:
+                    dropped = self.held.pop(0)
+                    self.n["superseded"] += 1
+                    self.event(WARN, "held", f"state stamped {_fmt_s(dropped.t_ns)} dropped: more than {HELD_MAX} "
+                               "states arrived before the first /clock")
             self.set_waiting(f"/clock (use_sim_time is true and no clock has arrived; state stamped {_fmt_s(t_ns)} "
                              "held)", s.t_first)
             return
@@ -500,11 +515,12 @@ class ControllerNode(rclpy.node.Node):
         if self.mode == REALTIME:
             self.latest = s
             return
-        if self.pending is not None:
+        self.queue.append(s)  # answered in order (a player's states may overtake its paths)
+        if len(self.queue) > HELD_MAX:
+            old = self.queue.pop(0)
             self.n["superseded"] += 1
-            self.event(WARN, "superseded", f"state stamped {_fmt_s(self.pending.t_ns)} got no command: a newer "
-                       f"state ({_fmt_s(t_ns)}) arrived while it waited for a reference")
-        self.pending = s
+            self.event(WARN, "superseded", f"state stamped {_fmt_s(old.t_ns)} got no command: more than "
+                       f"{HELD_MAX} states waited for a reference")
         self.try_lockstep()
 
     def future_tolerance_ns(self) -> int:
@@ -532,7 +548,9 @@ class ControllerNode(rclpy.node.Node):
             return
         self.n["paths"] += 1
         self.waypoints, self.path_frame_id = wp, frame
-        if self.mode == LOCKSTEP and self.pending is not None:
+        if self.mode == LOCKSTEP:
+            self.recent_paths.append((wp, frame))
+        if self.mode == LOCKSTEP and self.queue:
             self.try_lockstep()
 
     def internal_error(self, where, exc):
@@ -576,11 +594,23 @@ class ControllerNode(rclpy.node.Node):
             return False
         return int(wp.t_ns[0]) <= t_ns and int(wp.t_ns[-1]) >= t_ns + self.cover_ns
 
+    @property
+    def pending(self) -> StateIn | None:
+        """The oldest state waiting for its command (lock-step)."""
+        return self.queue[0] if self.queue else None
+
     def try_lockstep(self):
-        p = self.pending
-        if p is None:
-            return
-        if not self.covers(self.waypoints, p.t_ns):
+        while self.queue:
+            if not self._try_head():
+                return
+
+    def _try_head(self) -> bool:
+        p = self.queue[0]
+        # the newest path covering this state's horizon (a lagging node may have newer paths that
+        # start after it: windows of one reference agree where they overlap, so any covering one
+        # gives the same horizon reference)
+        path = next(((wp, fr) for wp, fr in reversed(self.recent_paths) if self.covers(wp, p.t_ns)), None)
+        if path is None:
             self.n["waits"] += 1
             if self.waypoints is None:
                 what = f"a reference on {self.path_topic}"
@@ -590,10 +620,11 @@ class ControllerNode(rclpy.node.Node):
                 what = (f"a reference covering [{_fmt_s(p.t_ns)}, {_fmt_s(p.t_ns + self.cover_ns)}] for the state "
                         f"stamped {_fmt_s(p.t_ns)} (latest path: {span})")
             self.set_waiting(what, p.t_first)
-            return
-        self.pending = None
-        if not self.step(p):
-            self.pending = p  # not usable yet (no command before the first usable input): wait on
+            return False
+        if not self.step(p, path=path):
+            return False  # not usable yet (no command before the first usable input): it waits on
+        self.queue.pop(0)
+        return True
 
     def on_wall_tick(self):
         """Steady 10 Hz: /clock arrival, lock-step wait bounds, start-up reports, periodic status."""
@@ -604,19 +635,18 @@ class ControllerNode(rclpy.node.Node):
             if self.clock_seen and self.clock_sub is not None:
                 self.destroy_subscription(self.clock_sub)
                 self.clock_sub = None
-            if self.held is not None and self.clock_ready():
-                s, self.held = self.held, None
-                self.consider_state(s)
-            p = self.pending
-            if p is not None and self.last_cmd is not None and \
-                    time.perf_counter() - p.t_first > self.p["lockstep_wait"]:
+            if self.held and self.clock_ready():
+                self.release_held()
+            while self.queue and self.last_cmd is not None and \
+                    time.perf_counter() - self.queue[0].t_first > self.p["lockstep_wait"]:
+                p = self.queue.pop(0)
                 self.n["wait_timeouts"] += 1
-                self.pending = None
                 self.step(p, forced=f"no reference covering the horizon of the state stamped {_fmt_s(p.t_ns)} "
                           f"within lockstep_wait = {self.p['lockstep_wait']:g} s of its first receive: safe command")
+                self.try_lockstep()
             if self.last_cmd is None:
                 missing = self.missing_inputs()
-                if missing is not None and self.held is None:
+                if missing is not None and not self.held:
                     p = self.pending
                     self.wait_reason, self.wait_level = missing, WARN
                     self.wait_since = p.t_first if p is not None else self.first_state_wall
@@ -658,8 +688,8 @@ class ControllerNode(rclpy.node.Node):
 
     # -------------------------------------------------------------- the step
     def frame_problem(self, state_frame: str) -> str | None:
-        pf = self.path_frame_id
-        if pf is None or self.waypoints is None:
+        wp, pf = self.step_path
+        if pf is None or wp is None:
             return None
         if self.expect_path_frame and pf != self.expect_path_frame:
             return f"reference path is in frame '{pf}', but path_frame requires '{self.expect_path_frame}'"
@@ -682,7 +712,7 @@ class ControllerNode(rclpy.node.Node):
         age = (now_ns - s.t_ns) / NS_PER_S
         if age > timeout:
             return self.core.safe_command(f"state is {age:.3f} s old (stamp {_fmt_s(s.t_ns)}, timeout {timeout:g} s)")
-        cmd = self.core.compute(s.t_ns, s.x, self.waypoints)
+        cmd = self.core.compute(s.t_ns, s.x, self.step_path[0])
         u = np.asarray(cmd.u, dtype=float)
         if u.shape != (2,) or not np.all(np.isfinite(u)):  # never a NaN on the wire
             cmd = self.core.safe_command(f"controller produced a non-finite command {u}")
@@ -698,12 +728,13 @@ class ControllerNode(rclpy.node.Node):
         a = a + float(np.clip(self.p["safe_decel"] - a, -c.daccel_max, c.daccel_max))
         return Command(u=np.array([delta, a]), level=ERROR, message=reason, safe=True)
 
-    def step(self, s: StateIn, deadline=None, forced: str | None = None) -> bool:
+    def step(self, s: StateIn, deadline=None, forced: str | None = None, path=None) -> bool:
         """Compute and publish the command for ``s``. Before the first command, a result that is
         the safe command is not published (the core is left as it was) and False returned."""
         t_start = time.perf_counter()
         now_ns = self.get_clock().now().nanoseconds
         started = self.last_cmd is not None
+        self.step_path = path if path is not None else (self.waypoints, self.path_frame_id)
         snapshot = None if started else (self.core.u_prev.copy(), self.core.safe_count)
         try:
             cmd = self._compute(s, now_ns, forced)
@@ -739,7 +770,7 @@ class ControllerNode(rclpy.node.Node):
         # the predicted path is built only when someone listens (the recorder does, RViz would)
         if res is not None and self.p["publish_prediction"] and self.pred_pub.get_subscription_count() > 0:
             tp = s.t_ns + np.arange(res.x_pred.shape[0], dtype=np.int64) * self.ts_ns
-            frame = self.frame_id or self.path_frame_id or C.MAP_FRAME
+            frame = self.frame_id or self.step_path[1] or C.MAP_FRAME
             self.pred_pub.publish(C.encode_path(tp, res.x_pred[:, 4], res.x_pred[:, 5], res.x_pred[:, 2],
                                                 frame, header_ns=s.t_ns))
         n = self.n

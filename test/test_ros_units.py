@@ -159,3 +159,149 @@ def test_node_main_freezes_start_up_objects_before_spinning():
         gc.unfreeze()
         for sig, h in handlers.items():
             signal.signal(sig, h)
+
+
+# ------------------------------------------------------------------ h1a: shared node machinery
+def test_exit_codes():
+    assert (RP.EXIT_OK, RP.EXIT_RUNTIME, RP.EXIT_CONFIG, RP.EXIT_RUN_FAILED) == (0, 1, 2, 3)
+
+
+def test_coerced_override_keeps_descriptor_range_and_read_only(make_node):
+    """int -> double through public rclpy API only (no node._parameter_overrides): the declared
+    parameter is a double with its range and read-only flag; out of range and wrong types are
+    ConfigErrors. Fails when rclpy's declare/undeclare/ignore_override behaviour changes."""
+    from rclpy.parameter import Parameter
+    node = make_node("mass:=1500", "lf:=1")
+    RP.declare(node, RP.vehicle_specs())
+    p = node.get_parameter("mass")
+    assert p.type_ == Parameter.Type.DOUBLE and p.value == 1500.0
+    d = node.describe_parameter("mass")
+    assert d.read_only and d.floating_point_range[0].from_value == P.VEHICLE_RANGES["mass"][0]
+    assert not d.dynamic_typing
+    node2 = make_node("mass:=-5")
+    with pytest.raises(RP.ConfigError, match="parameter mass"):
+        RP.declare(node2, RP.vehicle_specs())
+    node3 = make_node("mass:=true")
+    with pytest.raises(RP.ConfigError, match="parameter mass: wrong type"):
+        RP.declare(node3, RP.vehicle_specs())
+    node4 = make_node("mass:=[1, 2]")
+    with pytest.raises(RP.ConfigError, match="parameter mass: wrong type"):
+        RP.declare(node4, RP.vehicle_specs())
+
+
+def test_no_private_rclpy_attribute_in_ros_params():
+    import inspect
+    src = inspect.getsource(RP)
+    assert "_parameter_overrides" not in src
+
+
+def test_rclpy_has_the_parameter_callbacks_the_nodes_use():
+    import rclpy.node
+    for name in ("add_on_set_parameters_callback", "add_post_set_parameters_callback",
+                 "undeclare_parameter", "get_fully_qualified_name"):
+        assert callable(getattr(rclpy.node.Node, name, None)), name
+
+
+def test_weights_from_parameters_validates_without_applying():
+    from rclpy.parameter import Parameter
+    cur = P.ControllerConfig().weights
+    assert RP.weights_from_parameters([Parameter("safe_decel", value=-1.0)], cur) is None
+    w = RP.weights_from_parameters([Parameter("r_diag", value=[0.5, 1.0])], cur)
+    assert w.r == (0.5, 1.0) and w.q == cur.q
+    with pytest.raises(RP.ConfigError, match="q_diag needs 6 values"):
+        RP.weights_from_parameters([Parameter("q_diag", value=[1.0])], cur)
+
+
+def test_node_main_accepts_a_node_class():
+    import signal
+    import rclpy.node
+    seen = {}
+
+    class Tiny(rclpy.node.Node):
+        def __init__(self, context=None, stop=None):
+            super().__init__("tiny_class_probe", context=context)
+            self.exit_code = None
+            seen["stop"] = stop
+            self.create_timer(0.01, self.done)
+
+        def done(self):
+            self.exit_code = RP.EXIT_RUN_FAILED
+
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        assert RP.node_main("tiny", "probe", [], Tiny, ["tiny"]) == RP.EXIT_RUN_FAILED
+        assert seen["stop"] is not None
+    finally:
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
+
+
+def test_node_main_a_raising_callback_is_logged_and_exits_1():
+    import signal
+    import rclpy.node
+
+    def factory(context, stop):
+        node = rclpy.node.Node("raising_probe", context=context)
+
+        def boom():
+            raise RuntimeError("boom")
+        node.create_timer(0.01, boom)
+        return node
+
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        assert RP.node_main("raising", "probe", [], factory, ["raising"]) == RP.EXIT_RUNTIME
+    finally:
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
+
+
+def test_controller_node_class_is_module_level():
+    from lpv_mpc_controller import node as N
+    assert N.ControllerNode.__module__ == "lpv_mpc_controller.node"
+    assert N.ControllerNode.__qualname__ == "ControllerNode"
+    assert N.main.__code__.co_names.count("ControllerNode") == 1
+    specs = {s.name: s for s in N.specs()}
+    assert specs["mode"].default == "realtime" and specs["mode"].read_only
+    for name in ("future_tolerance", "start_timeout", "path_frame", "state_frame", "diagnostic_period"):
+        assert name in specs
+
+
+def test_fault_injector():
+    from lpv_mpc_controller.node import FaultInjector, InjectedFault
+    f = FaultInjector("step@2,path@*")
+    f.maybe_raise("step")
+    with pytest.raises(InjectedFault):
+        f.maybe_raise("step")
+    f.maybe_raise("step")
+    for _ in range(3):
+        with pytest.raises(InjectedFault):
+            f.maybe_raise("path")
+    assert not FaultInjector("")
+    FaultInjector("").maybe_raise("step")
+
+
+@pytest.mark.parametrize("frame", ["map", "", "odom_long_frame", "ünïcode"])
+def test_path_frame_matches_rclpy(frame):
+    from nav_msgs.msg import Path
+    from rclpy.serialization import serialize_message
+    raw = C.encode_path([1, 2], [0.0, 1.0], [0.0, 0.0], [0.0, 0.0], frame)
+    assert C.path_frame(raw) == frame
+    m = Path()
+    m.header.frame_id = frame
+    assert C.path_frame(serialize_message(m)) == frame
+
+
+def test_path_frame_takes_any_bytes():
+    hypothesis = pytest.importorskip("hypothesis")
+    from hypothesis import given, settings, strategies as st
+
+    @settings(max_examples=300, deadline=None)
+    @given(st.binary(max_size=64))
+    def check(buf):
+        try:
+            C.path_frame(b"\x00\x01\x00\x00" + buf)
+        except C.ConversionError:
+            pass
+    check()
+    del hypothesis

@@ -169,6 +169,10 @@ def replay_ros(bag_dir, params: dict, *, rate: float, timeout_s: float, domain_i
     env = procs.ros_env(domain_id)
     params = dict(params)
     params.update(mode="lockstep", use_sim_time=True)
+    # the player sends states faster than a plant would: every one must arrive (the controller's
+    # default state QoS is best effort), through ROS's QoS override parameters
+    params["qos_overrides"] = {"/" + T.STATE.lstrip("/"): {"subscription": {"reliability": "reliable", "depth": 5000}},
+                               "/" + T.REFERENCE.lstrip("/"): {"subscription": {"depth": 100}}}
     pfile = log_dir / "replay_controller.yaml"
     pfile.write_text(yaml.safe_dump({"controller": {"ros__parameters": params}}, sort_keys=False))
     n_states = len(recorded_commands(bag_dir))
