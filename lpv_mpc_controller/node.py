@@ -258,6 +258,7 @@ class ControllerNode(rclpy.node.Node):
         self.last_status_node_ns = None
         self.last_status_wall = -math.inf
         self.status_dirty = False
+        self.report = None                     # (level, message) the next status carries
         self.last_warn = self.last_error = ""  # the latest of each (a status shows only the current one)
         self.log_last: dict[str, float] = {}
         # parameters: validated on set, applied after set (registered after the declarations)
@@ -386,6 +387,10 @@ class ControllerNode(rclpy.node.Node):
         elif level >= ERROR:
             self.last_error = message
         self.level, self.message = level, message
+        # the next status reports the worst condition since the last one (latest among equals),
+        # so an ERROR between two statuses is never replaced by a later WARN or OK
+        if self.report is None or level >= self.report[0]:
+            self.report = (level, message)
         if level != self.published_level:
             self.publish_status(immediate=True)
 
@@ -407,10 +412,12 @@ class ControllerNode(rclpy.node.Node):
             self.status_dirty = True
             return
         now_ns = self.get_clock().now().nanoseconds
-        self.diag_pub.publish(C.diagnostic_array(now_ns, self.status_name, self.level, self.message,
+        level, message = self.report if self.report is not None else (self.level, self.message)
+        self.diag_pub.publish(C.diagnostic_array(now_ns, self.status_name, level, message,
                                                  self._status_values()))
         self.n["status_published"] += 1
-        self.published_level = self.level
+        self.published_level = level
+        self.report = None
         self.last_status_node_ns, self.last_status_wall = now_ns, wall
         self.status_dirty = False
 

@@ -257,7 +257,7 @@ def test_lockstep_wait_is_bounded_by_the_first_receive(tmp_path):
             time.sleep(0.3)
         st = probe.status_with("no command yet: waiting for a reference on /reference/path", level=2)
         assert st, probe.statuses[-3:]
-        assert probe.status_with("no command yet: waiting for a reference on /reference/path", level=1)
+        assert "no command yet: waiting for a reference on /reference/path" in st[3]["last_warn"]  # WARN first
         assert not probe.commands
         assert "[ERROR]" in ctl.log_text() and "no command yet" in ctl.log_text()
         # the reference arrives: the first command
