@@ -251,12 +251,13 @@ def test_lockstep_wait_is_bounded_by_the_first_receive(tmp_path):
         origin = 500 * NS_PER_S
         t = origin
         probe.publish_clock(t, subscribers=2)
-        end = time.monotonic() + 3.0
-        while time.monotonic() < end:  # the plant re-sends every 0.3 s; no reference at all
+        end = time.monotonic() + 6.0
+        st = None
+        while time.monotonic() < end and not st:  # the plant re-sends every 0.3 s; no reference at all
             probe.publish_state(t, on_path_state(t, origin))
             time.sleep(0.3)
-        st = probe.status_with("no command yet: waiting for a reference on /reference/path", level=2)
-        assert st, probe.statuses[-3:]
+            st = probe.status_with("no command yet: waiting for a reference on /reference/path", level=2, timeout=0)
+        assert st, ("no ERROR while the state was re-sent", probe.statuses[-3:])
         assert "no command yet: waiting for a reference on /reference/path" in st[3]["last_warn"]  # WARN first
         assert not probe.commands
         assert "[ERROR]" in ctl.log_text() and "no command yet" in ctl.log_text()

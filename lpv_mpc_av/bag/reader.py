@@ -264,7 +264,9 @@ def load_run(bag_dir, *, require=(T.STATE, T.COMMAND)) -> Run:
                             delta=np.array(delta, dtype=float), a=np.array(acc, dtype=float))
 
     diags = []
-    for t, m in msgs.get(T.DIAGNOSTICS, []):
+    # the controller's status (/diagnostics) and, in newer bags, its per-step figures (controller/debug)
+    debug_topic = "/" + (getattr(T, "DEBUG", None) or "controller/debug").lstrip("/")
+    for t, m in sorted(msgs.get(T.DIAGNOSTICS, []) + msgs.get(debug_topic, []), key=lambda tm: tm[0]):
         for s in m.status:
             level = s.level if isinstance(s.level, int) else int.from_bytes(bytes(s.level), "little")
             diags.append(DiagnosticSample(t=(t - t0) / NS, name=s.name, level=int(level),
