@@ -102,7 +102,7 @@ def node_specs() -> list[Spec]:
     return [
         Spec("mode", REALTIME, "realtime (timer at 1/ts, node clock) | lockstep (one step per state, "
              "simulated time: the node sets use_sim_time)", read_only=True, choices=MODES),
-        Spec("state_timeout", 0.5, "after the first command, a state older than this [s, node clock] gets "
+        Spec("state_timeout", 0.5, "realtime, after the first command: a state older than this [s, node clock] gets "
              "the safe command", 1e-3, 3600.0),
         Spec("lockstep_wait", 5.0, "lockstep: wall seconds, from the FIRST receive of a state, to wait for a "
              "reference covering its horizon; then the safe command (ERROR; before the first command: ERROR, "
@@ -715,9 +715,11 @@ class ControllerNode(rclpy.node.Node):
         if problem:
             self.n["frame_errors"] += 1
             return self.core.safe_command(problem)
+        # staleness is a real-time notion: in lock-step every state is answered as of its own stamp
+        # (a plant waits for it; a player's clock may run ahead of a node that queues its states)
         timeout = self.p["state_timeout"]
         age = (now_ns - s.t_ns) / NS_PER_S
-        if age > timeout:
+        if self.mode == REALTIME and age > timeout:
             return self.core.safe_command(f"state is {age:.3f} s old (stamp {_fmt_s(s.t_ns)}, timeout {timeout:g} s)")
         cmd = self.core.compute(s.t_ns, s.x, self.step_path[0])
         u = np.asarray(cmd.u, dtype=float)
