@@ -1,0 +1,141 @@
+"""The controller node class in-process (no DDS traffic needed): parameters validated on set and
+applied after set, use_sim_time refused in lock-step, the frame rule with path_frame, states held
+until the first /clock, the lock-step queue answered in order with the newest covering path."""
+import os
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+from rclpy.parameter import Parameter  # noqa: E402
+
+from lpv_mpc_av import ros_conv as C  # noqa: E402
+from lpv_mpc_av.msg_math import NS_PER_S  # noqa: E402
+from lpv_mpc_controller import node as N  # noqa: E402
+
+TS = 50_000_000
+
+
+@pytest.fixture
+def make():
+    made = []
+
+    def factory(**overrides):
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "0")))
+        base = {"horizon": 10, "control_horizon": 10}
+        base.update(overrides)
+        node = N.ControllerNode(ctx, None, parameter_overrides=[Parameter(k, value=v) for k, v in base.items()])
+        made.append((ctx, node))
+        return node
+    yield factory
+    for ctx, node in made:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def path_raw(t0, t1, frame="map", origin=0):
+    t = np.arange(t0, t1 + 1, TS, dtype=np.int64)
+    x = 10.0 * (t - origin) / NS_PER_S
+    return C.encode_path(t, x, np.zeros_like(x), np.zeros_like(x), frame)
+
+
+def state(t, origin=0, frame="map"):
+    return N.StateIn(t, np.array([10.0, 0, 0, 0, 10.0 * (t - origin) / NS_PER_S, 0]), frame, 0.0, 0.0)
+
+
+def published(node):
+    out = []
+    node.cmd_pub.publish = lambda m: out.append(C.stamp_ns(m.header.stamp))  # count what goes out
+    return out
+
+
+def test_parameters_validated_on_set_applied_after(make):
+    node = make()
+    assert node.mode == "realtime" and node.get_parameter("use_sim_time").value is False
+    (r,) = node.set_parameters([Parameter("safe_decel", value=-2.5)])
+    assert r.successful and node.core.safe_decel == -2.5
+    (r,) = node.set_parameters([Parameter("future_tolerance", value=1.25)])
+    assert r.successful and node.future_tolerance_ns() == 1_250_000_000
+    w0 = node.weights
+    (r,) = node.set_parameters([Parameter("q_diag", value=[1.0, 2.0])])
+    assert not r.successful and "q_diag needs 6 values" in r.reason
+    assert node.weights == w0 and node.n["weight_changes"] == 0
+    (r,) = node.set_parameters([Parameter("r_diag", value=[0.5, 1.5])])
+    assert r.successful and node.weights.r == (0.5, 1.5) and node.n["weight_changes"] == 1
+    # realtime: use_sim_time may change (a bag played with --clock)
+    (r,) = node.set_parameters([Parameter("use_sim_time", value=True)])
+    assert r.successful and node.sim_time
+
+
+def test_use_sim_time_refused_in_lockstep(make):
+    node = make(mode="lockstep")
+    assert node.get_parameter("use_sim_time").value is True and node.sim_time
+    (r,) = node.set_parameters([Parameter("use_sim_time", value=False)])
+    assert not r.successful and "lockstep" in r.reason
+    assert node.get_parameter("use_sim_time").value is True and node.sim_time
+
+
+def test_frame_rule_with_path_frame(make):
+    node = make(path_frame="map")
+    wp = C.decode_path(path_raw(0, NS_PER_S))
+    node.step_path = (wp, "odom")
+    assert "path_frame requires 'map'" in node.frame_problem("odom")
+    node.step_path = (wp, "map")
+    assert node.frame_problem("map") is None
+    assert "'base'" in node.frame_problem("base") and "'map'" in node.frame_problem("base")
+    node2 = make(state_frame="odom")
+    node2.step_path = (wp, "map")
+    assert node2.frame_problem("odom") is None  # the state frame is given explicitly
+    assert "state_frame requires 'odom'" in node2.frame_problem("map")
+
+
+def test_lockstep_holds_states_until_the_first_clock_then_answers_in_order(make):
+    from rclpy.serialization import serialize_message
+    node = make(mode="lockstep")
+    out = published(node)
+    origin = 50 * NS_PER_S
+    node.on_path(path_raw(origin - NS_PER_S, origin + 4 * NS_PER_S, origin=origin))
+    for k in range(3):
+        node.consider_state(state(origin + k * TS, origin))
+    assert len(node.held) == 3 and not out and "/clock" in node.wait_reason
+    node.on_first_clock(serialize_message(C.clock_msg(origin)))
+    assert out == [origin, origin + TS, origin + 2 * TS]  # all three, in order
+    assert node.n["steps"] == 3 and node.n["ok"] == 3
+
+
+def test_lockstep_queue_uses_the_newest_covering_path(make):
+    node = make(mode="lockstep", use_sim_time=True)
+    node.clock_seen = True
+    node.clock_floor_ns = 10 * NS_PER_S  # as if a /clock at 10 s had arrived: no state is "in the future"
+    out = published(node)
+    origin = 0
+    node.on_path(path_raw(0, 2 * NS_PER_S))
+    node.consider_state(state(0))
+    assert out == [0]
+    # the next states arrive before any path covering them; then a path that starts later than
+    # the first of them and one that covers both
+    node.consider_state(state(2 * NS_PER_S))
+    node.consider_state(state(2 * NS_PER_S + TS))
+    assert out == [0] and len(node.queue) == 2
+    node.on_path(path_raw(2 * NS_PER_S - TS, 6 * NS_PER_S))
+    assert out == [0, 2 * NS_PER_S, 2 * NS_PER_S + TS] and not node.queue
+    # a lagging node: two newer paths arrived before the state; the latest starts after it
+    node.on_path(path_raw(6 * NS_PER_S - TS, 8 * NS_PER_S))
+    node.on_path(path_raw(6 * NS_PER_S + 300_000_000, 10 * NS_PER_S))
+    node.consider_state(state(6 * NS_PER_S))
+    assert out[-1] == 6 * NS_PER_S and node.n["error"] == 0 and node.n["warn"] == 0
+    # out of order and future stamps: no command, counted
+    node.consider_state(state(NS_PER_S))
+    assert node.n["out_of_order"] == 1 and len(out) == 4
+    del origin
+
+
+def test_future_state_does_not_move_the_latest_stamp(make):
+    node = make()
+    node.sim_time = False
+    now = node.get_clock().now().nanoseconds
+    node.consider_state(state(now + 5 * NS_PER_S))
+    assert node.n["future_states"] == 1 and node.latest_stamp is None and node.latest is None
+    node.consider_state(state(now))
+    assert node.latest_stamp == now and node.latest.t_ns == now
