@@ -591,6 +591,9 @@ class ControllerNode(rclpy.node.Node):
         parts = []
         if self.first_state_wall is None:
             parts.append(f"a state on {self.state_topic}")
+        elif self.latest_stamp is None and not self.held:
+            parts.append(f"a state on {self.state_topic} that is neither out of order nor ahead of the node "
+                         f"clock ({self.n['states']} received, all refused: see last_warn)")
         if self.waypoints is None:
             parts.append(f"a reference on {self.path_topic}")
         return " and ".join(parts) or None

@@ -137,5 +137,7 @@ def test_future_state_does_not_move_the_latest_stamp(make):
     now = node.get_clock().now().nanoseconds
     node.consider_state(state(now + 5 * NS_PER_S))
     assert node.n["future_states"] == 1 and node.latest_stamp is None and node.latest is None
+    node.first_state_wall, node.n["states"] = 0.0, 1  # as on_state records it
+    assert "all refused" in node.missing_inputs()
     node.consider_state(state(now))
     assert node.latest_stamp == now and node.latest.t_ns == now
