@@ -1,7 +1,6 @@
 """The controller node as a process over DDS: QoS of ordinary publishers, start-up waits,
 ordering / future-stamp rules in both modes, frames, injected exceptions, diagnostics names and
 rates, run-time refusal of use_sim_time in lock-step (docs/controller_node.md)."""
-import os
 import time
 
 import numpy as np
@@ -319,3 +318,41 @@ def test_injected_exceptions_give_the_safe_command_and_the_node_stays_up(tmp_pat
         probe.close()
         code = ctl.stop()
         assert code == 0, ctl.log_text()
+
+
+@pytest.mark.parametrize("path_durability", ["volatile", "transient_local"])
+def test_lockstep_start_with_ordinary_publishers(tmp_path, path_durability):
+    """Lock-step start-up with a best-effort odometry publisher and a default-QoS (or latched) path
+    publisher that published before the controller matched; the plant-like re-send every 0.3 s."""
+    from nav_msgs.msg import Odometry, Path
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    dom = domain(27 + (path_durability == "volatile"))
+    probe = Probe(dom)
+    dur = DurabilityPolicy.TRANSIENT_LOCAL if path_durability == "transient_local" else DurabilityPolicy.VOLATILE
+    ppub = probe.node.create_publisher(Path, "/reference/path", QoSProfile(depth=10, durability=dur))
+    opub = probe.node.create_publisher(Odometry, "/vehicle/state",
+                                       QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    C = probe.C
+    origin = 2_000 * NS_PER_S
+    t = np.arange(origin - NS_PER_S, origin + 30 * NS_PER_S, TS, dtype=np.int64)
+    x = 10.0 * (t - origin) / NS_PER_S
+    path = C.path_msg(t, x, np.zeros_like(x), np.zeros_like(x))
+    ppub.publish(path)  # before the controller exists
+    ctl = start_node("controller", SMALL + ["-p", "mode:=lockstep"], dom, tmp_path)
+    try:
+        assert wait_for(lambda: opub.get_subscription_count() >= 1 and ppub.get_subscription_count() >= 1, 30.0)
+        probe.publish_clock(origin, subscribers=1)
+        if path_durability == "volatile":
+            ppub.publish(path)  # a volatile publisher's earlier path is gone: it sends again
+        for k in range(5):
+            s = origin + k * TS
+            probe.publish_clock(s)
+            end = time.monotonic() + 10.0
+            while time.monotonic() < end and not commands_for(probe, s):
+                opub.publish(C.state_msg(s, on_path_state(s, origin)))
+                time.sleep(0.3 if k == 0 else 0.05)
+            (_c, (level, msg, _v)) = probe.answer(s, timeout=2.0)
+            assert level == 0, (k, msg)
+    finally:
+        probe.close()
+        stop_ok(ctl)
