@@ -235,13 +235,15 @@ class CommandPublisher:
     ``make(t_ns, u, result, x, now_ns)`` builds the message answering the state at ``t_ns``;
     ``publish(msg)`` sends it (also used to re-send the previous answer)."""
 
-    def __init__(self, node, command_type: str, topic: str, qos, frame_id: str = "base_link", vehicle=None):
+    def __init__(self, node, command_type: str, topic: str, qos, frame_id: str = "base_link", vehicle=None,
+                 create=None):
         from lpv_mpc_av.params import VehicleParams
         self.command_type = command_type
         self.vehicle = vehicle if vehicle is not None else VehicleParams()
         self.cls = message_class(command_type)   # ConfigError when the package is missing
         self.frame_id = frame_id
-        self.pub = node.create_publisher(self.cls, topic, qos)
+        # ``create(cls, topic)``: the node's own publisher factory (QoS and event callbacks)
+        self.pub = create(self.cls, topic) if create is not None else node.create_publisher(self.cls, topic, qos)
         self.last: PlannedCommand | None = None
 
     def make(self, t_ns: int, u, result, x, now_ns: int, ts: float):
