@@ -28,6 +28,7 @@ controller:
     osqp_check_termination: 8  # OSQP's default is 25; 8 measured fastest overall (bench/osqp_termination.py)
     nmpc_tol: 1.0e-04
     nmpc_max_iter: 10
+    actuation_delay: 0.0       # [s] command-to-wheel delay the controller predicts across (0 = off)
     # the controller's own prediction model (may differ from the plant's)
     mass: 1575.0
     inertia_z: 2875.0

@@ -166,6 +166,8 @@ MPC_RANGES = {
     "nmpc_tol": (1e-12, 1.0, "NMPC convergence tolerance on the input plan [rad, m/s^2]"),
     "nmpc_max_iter": (1, 100, "NMPC re-linearisation cap per step"),
     "terminal_weight": (0.0, 1e4, "multiplier of Q on the last predicted state"),
+    "actuation_delay": (0.0, 2.0, "actuation delay the controller compensates [s]: it predicts the state "
+                        "over the delay with the commands already sent, then plans from there (0 = off)"),
 }
 
 
@@ -184,6 +186,7 @@ class MPCSettings:
     nmpc_tol: float = 1e-4
     nmpc_max_iter: int = 10
     terminal_weight: float = 1.0
+    actuation_delay: float = 0.0  # [s]; lpv_mpc_controller/delay.py
 
     def __post_init__(self):
         _check_ranges(self, MPC_RANGES)

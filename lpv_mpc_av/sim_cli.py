@@ -27,6 +27,8 @@ def add_config_arguments(p):
     p.add_argument("--ts", type=float, default=None, help="sampling time [s]")
     p.add_argument("--horizon", type=int, default=None, help="prediction horizon Np [steps]")
     p.add_argument("--control-horizon", type=int, default=None, help="control horizon Nc (default: = Np)")
+    p.add_argument("--actuation-delay", type=float, default=None,
+                   help="actuation delay the controller compensates [s] (default: the preset's, 0)")
     p.add_argument("--weights", default=None,
                    help="'thesis' (per-scenario thesis weights), a scenario name, or a YAML file "
                         "(controller node format, e.g. tune's weights.yaml)")
@@ -49,6 +51,8 @@ def build_config(args, controller: str):
         kw["control_horizon"] = args.control_horizon or args.horizon
     elif args.control_horizon is not None:
         kw["control_horizon"] = args.control_horizon
+    if getattr(args, "actuation_delay", None) is not None:
+        kw["actuation_delay"] = args.actuation_delay
     if kw:
         cfg = cfg.replace(mpc=dataclasses.replace(mpc, **kw))
     if args.weights is not None:

@@ -17,6 +17,7 @@ import numpy as np
 
 from lpv_mpc_av.msg_math import NS_PER_S
 from lpv_mpc_av.params import ControllerConfig
+from lpv_mpc_controller.delay import DelayCompensator
 from lpv_mpc_controller.mpc import MPC, MPCResult
 from reference_publisher.sampling import (EXTRAPOLATED, IN_PAST, STARTS_LATER, WaypointError,
                                           Waypoints, horizon_reference)
@@ -46,6 +47,10 @@ class ControllerCore:
         self.last_stamp_ns = None
         self.safe_count = 0
         self.steps = 0
+        # actuation delay: plan from the state predicted over the delay (lpv_mpc_controller/delay.py)
+        self.delay = (DelayCompensator(cfg.mpc.actuation_delay, p, self.u_prev,
+                                       vx_floor=cfg.constraints.vx_min * 0.5)
+                      if cfg.mpc.actuation_delay > 0 else None)
 
     def set_weights(self, weights):
         self.mpc.set_weights(weights)
@@ -63,6 +68,12 @@ class ControllerCore:
     def compute(self, t_ns: int, x_meas, waypoints: Waypoints | None) -> Command:
         """One control step at time ``t_ns`` (the state's stamp) from the measured state
         [Vx, Vy, psi, psidot, X, Y] and the reference waypoints."""
+        cmd = self._compute(t_ns, x_meas, waypoints)
+        if self.delay is not None and (self.last_stamp_ns is None or int(t_ns) >= self.last_stamp_ns):
+            self.delay.record(t_ns, cmd.u)  # what the actuator will apply from t + delay
+        return cmd
+
+    def _compute(self, t_ns: int, x_meas, waypoints: Waypoints | None) -> Command:
         x = np.asarray(x_meas, dtype=float)
         if x.shape != (6,) or not math.isfinite(x.sum()):
             return self.safe_command(f"state is not finite or malformed: {np.array2string(x, precision=3)}")
@@ -83,15 +94,22 @@ class ControllerCore:
         if self.psi_cont is not None:
             psi = self.psi_cont + (psi - self.psi_cont + math.pi) % (2 * math.pi) - math.pi
         s = self.cfg.mpc
-        ref, flag = horizon_reference(waypoints, t_ns, s.ts_ns, s.horizon, psi)
+        t_plan = t_ns
+        x = x.copy()
+        x[2] = psi
+        if self.delay is not None:
+            # the command decided now acts from t + delay: plan from the state predicted there
+            x = self.delay.predict(t_ns, x)
+            t_plan = int(t_ns) + self.delay.delay_ns
+        ref, flag = horizon_reference(waypoints, t_plan, s.ts_ns, s.horizon, x[2])
         if flag & IN_PAST:
             return self.safe_command("reference path lies entirely in the past")
         level, message = OK, "ok"
         if flag & (EXTRAPOLATED | STARTS_LATER):
             level, message = WARN, ("reference path does not cover the horizon: extended along its last segment"
                                     if flag & EXTRAPOLATED else "reference path starts after the current time")
-        x = x.copy()
-        x[2] = psi
+        if self.delay is not None and not self.delay.last_ok:
+            level, message = WARN, "delay prediction left the model's domain: planned from the measured state"
         if self.cfg.formulation == "lti" and self.mpc.operating_point is None:
             p = self.cfg.vehicle
             self.mpc.set_operating_point([ref[0, 0], 0.0, ref[0, 2], 0.0, ref[0, 4], ref[0, 5]],
