@@ -21,6 +21,7 @@ SUBCOMMANDS = {
     "play": ("lpv_mpc_av.bag.player_node", "publish a recorded bag back into ROS"),
     "replay-check": ("lpv_mpc_av.bag.replay_check", "replay a bag into a fresh controller, compare commands"),
     "bag": ("lpv_mpc_av.bag.cli", "bag utilities (info, repair, validate)"),
+    "identify": ("lpv_mpc_av.identify", "fit the vehicle model (tyres, inertia, servo, delay) to recorded runs"),
 }
 
 

@@ -195,7 +195,21 @@ def double_lane_change(speed: float = 15.0, offset: float = 3.5, length: float =
     return SplinePath(xs, ys, speed=speed, name="lane_change")
 
 
-SCENARIOS = {"ramp": Ramp, "parabola": Parabola, "u_shape": UShape, "lane_change": double_lane_change}
+def excitation_slalom(speed: float = 15.0, duration: float = 60.0, f0: float = 0.1, f1: float = 0.8,
+                      lateral_accel: float = 2.0, max_offset: float = 2.0) -> SplinePath:
+    """A slalom whose frequency sweeps from ``f0`` to ``f1`` Hz (linear chirp) at constant ``speed``:
+    the excitation run for ``lpv-mpc identify``. The amplitude follows ``lateral_accel / (2 pi f)^2``
+    (smoothly limited to ``max_offset``), so the tyres stay in their linear range at every frequency."""
+    t = np.linspace(0.0, duration, int(duration / 0.05) + 1)
+    f = f0 + (f1 - f0) * t / duration
+    phase = 2 * math.pi * (f0 * t + 0.5 * (f1 - f0) * t * t / duration)
+    amp = lateral_accel / ((2 * math.pi * f) ** 2 + lateral_accel / max_offset)  # smooth min of both
+    ramp_in = 0.5 - 0.5 * np.cos(math.pi * np.clip(t / 3.0, 0.0, 1.0))  # a smooth 3 s fade-in
+    return SplinePath(speed * t, ramp_in * amp * np.sin(phase), t=t, name="excite")
+
+
+SCENARIOS = {"ramp": Ramp, "parabola": Parabola, "u_shape": UShape, "lane_change": double_lane_change,
+             "excite": excitation_slalom}
 
 
 def load_csv_path(path, speed: float | None = None, name: str | None = None) -> SplinePath:
