@@ -57,7 +57,8 @@ def main(argv=None) -> int:
     p.add_argument("--rate", type=float, default=1000.0, help="Odometry messages per second")
     p.add_argument("--duration", type=float, default=15.0, help="seconds of publishing")
     p.add_argument("--executor", choices=("events", "single", "multi"), default="events")
-    p.add_argument("--domain", type=int, default=150 + os.getpid() % 50, help="ROS domain id")
+    p.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID") or 150 + os.getpid() % 50),
+                   help="ROS domain id (default: ROS_DOMAIN_ID)")
     p.add_argument("--out", default=None, help="bag directory (default: a temporary one)")
     args = p.parse_args(argv)
 

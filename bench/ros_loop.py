@@ -35,7 +35,7 @@ def main(argv=None) -> int:
     ap.add_argument("--profile", action="store_true", help="run the nodes under cProfile and print hot spots")
     ap.add_argument("--out", default=None, help="keep outputs here (default: a temporary directory)")
     args = ap.parse_args(argv)
-    dom = args.domain_id if args.domain_id is not None else 150 + os.getpid() % 50
+    dom = args.domain_id if args.domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID") or 150 + os.getpid() % 50)
     cfg = P.thesis_preset(args.scenario, args.controller)
     out_root = pathlib.Path(args.out or tempfile.mkdtemp(prefix="ros_loop_"))
     prof_dir = out_root / "profiles"

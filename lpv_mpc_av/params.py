@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import pathlib
 import sys
 from dataclasses import dataclass, field
@@ -16,8 +17,31 @@ from dataclasses import dataclass, field
 import numpy as np
 import yaml
 
-CONFIG_DIRS = [pathlib.Path(__file__).resolve().parents[1] / "config",
-               pathlib.Path(sys.prefix) / "share" / "lpv_mpc_av" / "config"]
+
+def config_dirs() -> list[pathlib.Path]:
+    """Where the shipped config/ is looked for, in order: the source tree (an editable or
+    `colcon build --symlink-install` install runs from it); the share directory of the prefix
+    this module is installed in (<prefix>/lib/pythonX.Y/site-packages/lpv_mpc_av); the ament
+    index (every prefix on AMENT_PREFIX_PATH with share/ament_index/resource_index/packages/
+    lpv_mpc_av, as ament_index_python's get_package_share_directory finds it; read by hand
+    here so that the ROS-free core imports no ROS module); this interpreter's prefix."""
+    here = pathlib.Path(__file__).resolve().parent
+    roots = [here.parent]
+    if here.parent.name in ("site-packages", "dist-packages"):
+        roots.append(here.parents[3] / "share" / "lpv_mpc_av")
+    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        if prefix and (pathlib.Path(prefix) / "share" / "ament_index" / "resource_index"
+                       / "packages" / "lpv_mpc_av").is_file():
+            roots.append(pathlib.Path(prefix) / "share" / "lpv_mpc_av")
+    roots.append(pathlib.Path(sys.prefix) / "share" / "lpv_mpc_av")
+    out = []
+    for root in roots:
+        if root / "config" not in out:
+            out.append(root / "config")
+    return out
+
+
+CONFIG_DIRS = config_dirs()  # as found at import; config_path() looks again
 
 
 class ParameterError(ValueError):
@@ -26,11 +50,12 @@ class ParameterError(ValueError):
 
 def config_path(name: str) -> pathlib.Path:
     """A file shipped in config/ (source tree first, then the installed share/)."""
-    for d in CONFIG_DIRS:
+    dirs = config_dirs()
+    for d in dirs:
         p = d / name
         if p.exists():
             return p
-    raise FileNotFoundError(f"config file {name!r} not found in " + ", ".join(map(str, CONFIG_DIRS)))
+    raise FileNotFoundError(f"config file {name!r} not found in " + ", ".join(map(str, dirs)))
 
 
 def _check_range(name: str, value: float, lo: float, hi: float, lo_open=False, hi_open=False):

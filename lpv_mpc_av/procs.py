@@ -17,20 +17,118 @@ from dataclasses import dataclass, field
 PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
+# The variable Fast DDS reads its XML profile from: Fast DDS 3 (ROS 2 Kilted and later) reads
+# FASTDDS_DEFAULT_PROFILES_FILE and logs a deprecation warning when the old name is also set;
+# Fast DDS 2 (Humble, Iron, Jazzy) reads only FASTRTPS_DEFAULT_PROFILES_FILE: with only the new name
+# set, a Jazzy node ignores the loopback profile and binds 0.0.0.0 and the external interfaces.
+FASTDDS_VAR = "FASTDDS_DEFAULT_PROFILES_FILE"
+FASTRTPS_VAR = "FASTRTPS_DEFAULT_PROFILES_FILE"
+FAST_DDS_2_DISTROS = ("foxy", "galactic", "humble", "iron", "jazzy")
+FAST_DDS_3_DISTROS = ("kilted", "lyrical", "rolling")
+# rclpy's major version per distribution (rosdistro */distribution.yaml), for pip-wheel venvs,
+# which set no ROS_DISTRO: the first prefix with rclpy in its ament index tells the distribution.
+RCLPY_MAJOR_DISTRO = {3: "humble", 4: "iron", 7: "jazzy", 9: "kilted", 10: "lyrical"}
+
+
+def ros_prefixes(environ=None) -> list[pathlib.Path]:
+    """Install prefixes in search order: AMENT_PREFIX_PATH (a sourced ROS install or colcon
+    workspace), then this interpreter's prefix (a venv with the ROS wheels)."""
+    environ = os.environ if environ is None else environ
+    out = []
+    for p in [*environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep), sys.prefix]:
+        if p and pathlib.Path(p) not in out:
+            out.append(pathlib.Path(p))
+    return out
+
+
+def fastdds_majors(environ=None) -> set[int]:
+    """Fast DDS major versions that may be in use (2, 3; empty when nothing tells)."""
+    environ = os.environ if environ is None else environ
+    found = set()
+    for prefix in ros_prefixes(environ):
+        # the CMake packages of Fast DDS: share/fastrtps (2.x) and share/fastdds (3.x)
+        if (prefix / "share" / "fastdds").is_dir():
+            found.add(3)
+        if (prefix / "share" / "fastrtps").is_dir():
+            found.add(2)
+    distro = environ.get("ROS_DISTRO", "").strip().lower()
+    if distro in FAST_DDS_2_DISTROS:
+        found.add(2)
+    elif distro in FAST_DDS_3_DISTROS:
+        found.add(3)
+    return found
+
+
+def profile_variables(environ=None) -> tuple[str, ...]:
+    """The variables to set for a Fast DDS profile: FASTDDS_DEFAULT_PROFILES_FILE always (Fast
+    DDS 2 ignores it), FASTRTPS_DEFAULT_PROFILES_FILE unless only Fast DDS 3 is in use (when
+    Fast DDS 2 may be in use, or it cannot be told, both)."""
+    if fastdds_majors(environ) == {3}:
+        return (FASTDDS_VAR,)
+    return (FASTDDS_VAR, FASTRTPS_VAR)
+
+
+def ros_distro(environ=None) -> str | None:
+    """The ROS 2 distribution in use: ROS_DISTRO (set by a ROS install's setup script), else
+    from the version of the rclpy the ament index finds (the PyPI wheels set no ROS_DISTRO)."""
+    environ = os.environ if environ is None else environ
+    distro = environ.get("ROS_DISTRO", "").strip().lower()
+    if distro:
+        return distro
+    import re
+    for prefix in ros_prefixes(environ):
+        share = prefix / "share"
+        if not (share / "ament_index" / "resource_index" / "packages" / "rclpy").is_file():
+            continue
+        try:
+            m = re.search(r"<version>\s*(\d+)\.", (share / "rclpy" / "package.xml").read_text())
+        except OSError:
+            continue
+        return RCLPY_MAJOR_DISTRO.get(int(m.group(1))) if m else None
+    return None
+
+
 def default_profile() -> pathlib.Path:
-    """The loopback-only Fast DDS profile: from the source tree or the installed share/."""
-    candidates = [PACKAGE_ROOT / "config" / "fastdds_loopback.xml",
-                  pathlib.Path(sys.prefix) / "share" / "lpv_mpc_av" / "config" / "fastdds_loopback.xml"]
-    for c in candidates:
-        if c.is_file():
-            return c
-    raise FileNotFoundError("fastdds_loopback.xml not found in " + ", ".join(map(str, candidates)))
+    """The loopback-only Fast DDS profile: from the source tree or an installed share/ (a colcon
+    install's through the ament index; see params.config_dirs)."""
+    from .params import config_path
+    return config_path("fastdds_loopback.xml")
+
+
+def dds_profile_env(env: dict, profile=None, *, default: bool = True) -> dict:
+    """Point the Fast DDS in use at a profile, in ``env`` (modified and returned).
+
+    ``profile`` given: that file, under every variable of :func:`profile_variables`. Otherwise a
+    profile the caller already set is kept and copied to the variable the Fast DDS in use reads
+    (a Jazzy user who set only FASTDDS_DEFAULT_PROFILES_FILE gets it read); with none set, the
+    package's loopback profile (``default=False``: leave DDS alone). The old variable is dropped
+    where only Fast DDS 3 is in use and it names the same file (no deprecation warning)."""
+    names = profile_variables(env)
+    if profile is None:
+        # the name the Fast DDS in use reads first, then the other one
+        order = (FASTRTPS_VAR, FASTDDS_VAR) if FASTRTPS_VAR in names else (FASTDDS_VAR, FASTRTPS_VAR)
+        chosen = next((env[v] for v in order if env.get(v)), None)
+        if chosen is None:
+            if not default:
+                return env
+            chosen = str(default_profile())
+        for v in names:
+            if not env.get(v):
+                env[v] = chosen
+    else:
+        chosen = str(profile)
+        for v in names:
+            env[v] = chosen
+    if FASTRTPS_VAR not in names and (profile is not None or env.get(FASTRTPS_VAR) == env.get(FASTDDS_VAR)):
+        env.pop(FASTRTPS_VAR, None)
+    return env
 
 
 def ros_env(domain_id: int | None = None, extra: dict | None = None) -> dict:
-    """Environment for a child ROS process: loopback DDS profile, a ROS domain, no buffering."""
+    """Environment for a child ROS process: loopback DDS profile (unless the caller set one),
+    a ROS domain, no buffering."""
     env = dict(os.environ)
-    env.setdefault("FASTDDS_DEFAULT_PROFILES_FILE", str(default_profile()))
+    dds_profile_env(env)
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(int(domain_id))
@@ -43,6 +141,14 @@ def ros_env(domain_id: int | None = None, extra: dict | None = None) -> dict:
     if extra:
         env.update({k: str(v) for k, v in extra.items()})
     return env
+
+
+def run_node_module(module: str) -> None:
+    """Entry of the pip-install launchers (scripts/*): make the Fast DDS in use read the
+    profile the caller set (never imposes one), then run ``module`` as ``__main__``."""
+    import runpy
+    dds_profile_env(os.environ, default=False)
+    runpy.run_module(module, run_name="__main__", alter_sys=True)
 
 
 @dataclass

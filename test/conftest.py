@@ -1,20 +1,54 @@
-"""Shared test setup: DDS stays on loopback, each test session gets its own ROS domain."""
+"""Shared test setup: DDS stays on loopback, each test session gets its own block of ROS domains,
+and tests that need rclpy are marked ``ros`` (``make test`` runs ``-m ros`` on Jazzy too)."""
 import os
 import pathlib
+import re
 
 import pytest
+
+import domains
+from lpv_mpc_av import procs
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PROFILE = ROOT / "config" / "fastdds_loopback.xml"
 
-os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] = str(PROFILE)
+# The variable(s) the Fast DDS in use reads (Kilted: FASTDDS_..., Jazzy: FASTRTPS_... as well).
+procs.dds_profile_env(os.environ, PROFILE)
 os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
 os.environ["MPLBACKEND"] = "Agg"
 for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
-# A test-local domain (1..100, away from 0) so parallel sessions and users do not cross-talk.
-os.environ["ROS_DOMAIN_ID"] = str(1 + os.getpid() % 100)
+# The session's ROS domains: LPV_MPC_TEST_DOMAIN_BASE (the caller's) or one picked by pid; the
+# caller's ROS_DOMAIN_ID is not used (the suite needs a block of domains, see test/domains.py).
+_base = os.environ.get(domains.ENV, "").strip()
+os.environ[domains.ENV] = str(domains.check_base(int(_base)) if _base else domains.default_base())
+os.environ["ROS_DOMAIN_ID"] = str(domains.base())
 os.environ.pop("ROS_LOCALHOST_ONLY", None)
+
+# A module is a ROS test module when it uses rclpy, ROS domains or the ROS install layout.
+_ROS_SOURCE = re.compile(r"\brclpy\b|ros_support|test_bag_support|\bdomains\b|domain_id|--domain-id|"
+                         r"ROS_DOMAIN_ID|ros_env\(|run_closed_loop|\bcolcon\b")
+_ros_modules: dict[str, bool] = {}
+
+
+def is_ros_module(path) -> bool:
+    path = str(path)
+    if path not in _ros_modules:
+        name = os.path.basename(path)
+        _ros_modules[path] = name.startswith("test_ros") or bool(_ROS_SOURCE.search(pathlib.Path(path).read_text()))
+    return _ros_modules[path]
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if is_ros_module(item.path):
+            item.add_marker(pytest.mark.ros)
+
+
+def pytest_report_header(config):
+    return (f"ROS test domains {domains.base()}..{domains.base() + domains.SPAN - 1} "
+            f"({domains.ENV}); ROS distribution: {procs.ros_distro() or 'unknown'}; "
+            f"DDS profile in {', '.join(procs.profile_variables())}")
 
 
 @pytest.fixture(scope="session")

@@ -2,12 +2,13 @@
 re-runnable into its own directory, and it refuses a directory it did not write."""
 import json
 
+import domains
 from lpv_mpc_av import cli
 
 
 def test_demo_runs_twice_into_its_directory_and_refuses_a_foreign_one(tmp_path, capsys):
     out = tmp_path / "demo"
-    args = ["demo", "--out", str(out), "--duration", "6", "--domain-id", "204"]
+    args = ["demo", "--out", str(out), "--duration", "6", "--domain-id", str(domains.domain(25))]
     assert cli.main(args) == 0
     report = out / "report" / "report.md"
     first = report.read_text()
@@ -23,6 +24,6 @@ def test_demo_runs_twice_into_its_directory_and_refuses_a_foreign_one(tmp_path, 
     foreign.mkdir()
     (foreign / "notes.txt").write_text("keep me")
     capsys.readouterr()
-    assert cli.main(["demo", "--out", str(foreign), "--duration", "6", "--domain-id", "204"]) == 1
+    assert cli.main(["demo", "--out", str(foreign), "--duration", "6", "--domain-id", str(domains.domain(25))]) == 1
     assert "was not written by lpv-mpc demo" in capsys.readouterr().err
     assert (foreign / "notes.txt").read_text() == "keep me" and sorted(p.name for p in foreign.iterdir()) == ["notes.txt"]

@@ -10,6 +10,8 @@ import shutil
 
 import pytest
 
+import domains
+
 from lpv_mpc_av import cli
 from lpv_mpc_av.params import thesis_preset
 from lpv_mpc_av.sim import simulate
@@ -28,7 +30,7 @@ def lockstep_bags(tmp_path_factory):
     for k, controller in enumerate(("lpv", "lti")):
         out = root / controller
         r = run_closed_loop(SCENARIO, thesis_preset(SCENARIO, controller), mode="lockstep", duration=DURATION,
-                            out_dir=out, bag_dir=out / "bag", domain_id=201 + k, weights=None, timeout_s=240)
+                            out_dir=out, bag_dir=out / "bag", domain_id=domains.domain(22 + k), weights=None, timeout_s=240)
         assert r["ok"], r.get("error")
         bags[controller] = out / "bag"
     return bags
@@ -66,7 +68,7 @@ def test_replay_check_reproduces_recorded_commands(lockstep_bags, capsys):
     bag = str(lockstep_bags["lpv"])
     assert cli.main(["replay-check", bag, "--offline"]) == 0
     assert "OK" in capsys.readouterr().out
-    assert cli.main(["replay-check", bag, "--domain-id", "203", "--rate", "4"]) == 0
+    assert cli.main(["replay-check", bag, "--domain-id", str(domains.domain(24)), "--rate", "4"]) == 0
     out = capsys.readouterr().out
     assert "0 not answered" in out and "OK" in out
 

@@ -10,6 +10,8 @@ import sys
 
 import pytest
 
+import domains
+
 from lpv_mpc_av import procs
 
 PREFIX = sys.prefix
@@ -34,7 +36,7 @@ def test_ament_index_and_share():
 def test_executable_starts(name):
     exe = os.path.join(PREFIX, "lib", "lpv_mpc_av", name)
     assert os.path.isfile(exe) and os.access(exe, os.X_OK), exe
-    r = subprocess.run([exe, "--help"], capture_output=True, text=True, timeout=60, env=procs.ros_env(199))
+    r = subprocess.run([exe, "--help"], capture_output=True, text=True, timeout=60, env=procs.ros_env(domains.domain(21)))
     assert r.returncode == 0, r.stdout + r.stderr
     assert "usage" in (r.stdout + r.stderr).lower()
 

@@ -11,6 +11,8 @@ import time
 import numpy as np
 import pytest
 
+import domains
+
 rclpy = pytest.importorskip("rclpy")
 from ros_support import SpinningNode  # noqa: E402
 
@@ -26,8 +28,8 @@ NODE_KEYS = {"mode", "summary_json", "use_sim_time"}
 
 
 def domain(offset: int) -> int:
-    """A test-local ROS domain in 101..200 (the session's is 1..100; never 42)."""
-    return 101 + (os.getpid() + 37 * offset) % 100
+    """A test-local ROS domain (test/domains.py: offsets 10-20)."""
+    return domains.domain(10 + offset)
 
 
 @pytest.fixture(scope="module")

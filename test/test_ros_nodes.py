@@ -20,6 +20,8 @@ import time
 import numpy as np
 import pytest
 
+import domains
+
 rclpy = pytest.importorskip("rclpy")
 from ros_support import SpinningNode  # noqa: E402
 
@@ -31,8 +33,8 @@ LIB = os.path.join(sys.prefix, "lib", "lpv_mpc_av")
 
 
 def domain(offset: int) -> int:
-    """A test-local ROS domain in 101..200 (the session's is 1..100; never 42)."""
-    return 101 + (os.getpid() + 37 * offset + 11) % 100
+    """A test-local ROS domain (test/domains.py: offsets 1-9)."""
+    return domains.domain(offset)
 
 
 def wait_for(pred, timeout=5.0, period=0.02):

@@ -300,8 +300,10 @@ def run(args, rclpy_argv=None) -> int:
         period = float(_param(node, "discovery_period", 0.2, args.discovery_period))
         chunk = int(_param(node, "chunk_size", 256 * 1024, args.chunk_size))
         flush = float(_param(node, "flush_interval", 1.0, args.flush_interval))
+        from lpv_mpc_av.procs import ros_distro  # ROS_DISTRO, or told by the installed rclpy
+        from .metadata import DEFAULT_DISTRO
         writer = BagWriter(output, version=version, chunk_size=chunk, flush_interval_s=flush,
-                           overwrite=args.overwrite)
+                           overwrite=args.overwrite, ros_distro=ros_distro() or DEFAULT_DISTRO)
         sim = node.get_parameter("use_sim_time").value
         log.info(f"recording to {output} (metadata v{version}, "
                  f"{'all topics' if record_all else ' '.join(topics)}, "
