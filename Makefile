@@ -45,17 +45,18 @@ $(JAZZY_STAMP): setup.py setup.cfg requirements-ros-jazzy.txt package.xml $(DATA
 demo: $(STAMP)
 	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-42} $(BIN)/lpv-mpc demo --out out/demo
 
-# The whole suite on Kilted, then the ROS tests (marker `ros`, test/conftest.py) on Jazzy.
+# The whole suite on Kilted, then the ROS tests (marker `ros`, test/conftest.py) on Jazzy, less the
+# three long ones (marker `ros_long`) whose distribution-specific parts shorter tests cover.
 # LPV_MPC_TEST_DOMAIN_BASE=B keeps a suite on ROS domains B..B+39 (test/domains.py).
 test: $(STAMP) $(JAZZY_STAMP)
 	$(BIN)/python -m pytest
-	FASTRTPS_DEFAULT_PROFILES_FILE=$(PROFILE) $(JAZZY_BIN)/python -m pytest -m ros
+	FASTRTPS_DEFAULT_PROFILES_FILE=$(PROFILE) $(JAZZY_BIN)/python -m pytest -m "ros and not ros_long"
 
 test-kilted: $(STAMP)
 	$(BIN)/python -m pytest
 
 test-jazzy: $(JAZZY_STAMP)
-	FASTRTPS_DEFAULT_PROFILES_FILE=$(PROFILE) $(JAZZY_BIN)/python -m pytest -m ros
+	FASTRTPS_DEFAULT_PROFILES_FILE=$(PROFILE) $(JAZZY_BIN)/python -m pytest -m "ros and not ros_long"
 
 bench: $(STAMP)
 	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-43} $(BIN)/python bench/step_latency.py

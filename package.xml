@@ -11,16 +11,20 @@
   <maintainer email="maintainers@lpv-mpc-av.invalid">lpv_mpc_av maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every key exists in ros/rosdistro (checked at commit 8468e88, 2026-08-22; the key list is
+       test/data/rosdistro_keys.txt, test/test_package_manifest.py checks this file against it):
+       the ROS packages are released for both Jazzy and Kilted, the others are keys of
+       rosdep/python.yaml or rosdep/base.yaml. osqp, mcap, zstandard and lz4 have no rosdep key:
+       `pip install osqp mcap zstandard lz4` (docs/install.md). -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
-  <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
@@ -29,14 +33,14 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <!-- Not in rosdep's Debian keys everywhere; installed with pip (see README). -->
-  <exec_depend>python3-osqp-pip</exec_depend>
+  <!-- pip keys (rosdep installs them with pip) -->
   <exec_depend>python3-rosbags-pip</exec_depend>
-  <exec_depend>python3-mcap-pip</exec_depend>
-  <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
+  <exec_depend>mcap-ros2-support</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>
+  <test_depend>python3-colcon-common-extensions</test_depend>
+  <!-- ss, for the tests that check every DDS socket is on loopback -->
   <test_depend>iproute2</test_depend>
 
   <export>

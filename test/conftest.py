@@ -25,9 +25,11 @@ os.environ[domains.ENV] = str(domains.check_base(int(_base)) if _base else domai
 os.environ["ROS_DOMAIN_ID"] = str(domains.base())
 os.environ.pop("ROS_LOCALHOST_ONLY", None)
 
-# A module is a ROS test module when it uses rclpy, ROS domains or the ROS install layout.
-_ROS_SOURCE = re.compile(r"\brclpy\b|ros_support|test_bag_support|\bdomains\b|domain_id|--domain-id|"
-                         r"ROS_DOMAIN_ID|ros_env\(|run_closed_loop|\bcolcon\b")
+# A module is a ROS test module when it imports rclpy or the ROS test helpers, or picks a ROS
+# domain (its name starts with test_ros, or it says so itself with pytestmark = pytest.mark.ros).
+_ROS_SOURCE = re.compile(r"^\s*(?:import|from)\s+(?:rclpy|ros_support|test_bag_support|domains)\b|"
+                         r"importorskip\(\"rclpy\"\)|domain_id|--domain-id|ROS_DOMAIN_ID|ros_env\(|"
+                         r"run_closed_loop", re.M)
 _ros_modules: dict[str, bool] = {}
 
 
@@ -39,10 +41,25 @@ def is_ros_module(path) -> bool:
     return _ros_modules[path]
 
 
+# Long ROS tests that `make test` runs on Kilted only (marker `ros_long`; the Jazzy run is
+# `-m "ros and not ros_long"`): what they check of the distribution is covered on Jazzy by shorter
+# tests, and they would double the Jazzy run (measured in docs/install.md).
+ROS_LONG = {
+    # two lock-step runs, bags and a report: test_ros_loop and test_report_replay run the same on Jazzy
+    "test_demo.py::test_demo_runs_twice_into_its_directory_and_refuses_a_foreign_one",
+    # a 60 s throughput run; recording, stops and repair on Jazzy: the other test_bag_record tests
+    "test_bag_record.py::test_sixty_sim_seconds_at_200hz_nothing_lost",
+    # 20 s of wall-clock timing (deadline misses), a property of the machine's load, not of the distribution
+    "test_ros_loop.py::test_realtime_20s_at_20hz_no_deadline_misses",
+}
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if is_ros_module(item.path):
             item.add_marker(pytest.mark.ros)
+        if f"{item.path.name}::{item.name}" in ROS_LONG:
+            item.add_marker(pytest.mark.ros_long)
 
 
 def pytest_report_header(config):

@@ -8,7 +8,7 @@ tests use domain B (conftest sets ROS_DOMAIN_ID = B), the tests that start their
 and exports it so that child processes and every module see the same base.
 
 Offsets in use: 1-9 test_ros_nodes, 10-20 test_ros_loop, 21 test_ros_install, 22-24
-test_report_replay, 25 test_demo, 26-28 test_colcon and test_dds_loopback; 29-39 free.
+test_report_replay, 25 test_demo, 26-27 test_colcon, 28-29 test_dds_profile; 30-39 free.
 """
 import os
 
