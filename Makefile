@@ -25,6 +25,8 @@ venv-jazzy: $(JAZZY_STAMP)
 # launchers for `ros2 run`) are installed by install_data: an editable pip install skips them.
 DATA_FILES := $(wildcard resource/* config/*.yaml config/*.xml config/weights/*.yaml launch/*.py scripts/*)
 
+# A step that builds more packages into a venv (e.g. interface packages with the rosidl generators
+# from PyPI) goes right after the `pip install -e` line of each venv recipe.
 $(STAMP): setup.py setup.cfg requirements-ros.txt package.xml $(DATA_FILES)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip

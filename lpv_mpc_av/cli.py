@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 # subcommand -> (module, one-line help)
@@ -43,6 +44,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     name, rest = argv[0], argv[1:]
+    # in-process nodes (play, replay-check's listener): a DDS profile the user set is also put under
+    # the variable the installed Fast DDS reads (Jazzy: FASTRTPS_DEFAULT_PROFILES_FILE)
+    from lpv_mpc_av.procs import dds_profile_env
+    dds_profile_env(os.environ, default=False)
     module = importlib.import_module(SUBCOMMANDS[name][0])
     sub = argparse.ArgumentParser(prog=f"lpv-mpc {name}", description=SUBCOMMANDS[name][1])
     module.configure_parser(sub)

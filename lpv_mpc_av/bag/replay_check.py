@@ -174,7 +174,7 @@ def replay_ros(bag_dir, params: dict, *, rate: float, timeout_s: float, domain_i
     n_states = len(recorded_commands(bag_dir))
     got: dict[int, np.ndarray] = {}
     import os
-    old = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "FASTDDS_DEFAULT_PROFILES_FILE", "RMW_IMPLEMENTATION")}
+    old = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", *procs.profile_variables(env), "RMW_IMPLEMENTATION")}
     os.environ.update({k: env[k] for k in old})
     from rclpy.executors import SingleThreadedExecutor
     ctx = rclpy.Context()
