@@ -48,7 +48,7 @@ demo: $(STAMP)
 	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-42} $(BIN)/lpv-mpc demo --out out/demo
 
 # The whole suite on Kilted, then the ROS tests (marker `ros`, test/conftest.py) on Jazzy, less the
-# three long ones (marker `ros_long`) whose distribution-specific parts shorter tests cover.
+# four long ones (marker `ros_long`) whose distribution-specific parts shorter tests cover.
 # LPV_MPC_TEST_DOMAIN_BASE=B keeps a suite on ROS domains B..B+39 (test/domains.py).
 test: $(STAMP) $(JAZZY_STAMP)
 	$(BIN)/python -m pytest

@@ -51,6 +51,9 @@ ROS_LONG = {
     "test_bag_record.py::test_sixty_sim_seconds_at_200hz_nothing_lost",
     # 20 s of wall-clock timing (deadline misses), a property of the machine's load, not of the distribution
     "test_ros_loop.py::test_realtime_20s_at_20hz_no_deadline_misses",
+    # offline analysis (rosbags, matplotlib) of two bags; that Jazzy's bags read back right is
+    # test_bag_metrics_equal_the_offline_run
+    "test_report_replay.py::test_report_reproduces_the_thesis_comparison_in_one_call",
 }
 
 
