@@ -18,8 +18,9 @@ os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
 os.environ["MPLBACKEND"] = "Agg"
 for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
-# The session's ROS domains: LPV_MPC_TEST_DOMAIN_BASE (the caller's) or one picked by pid; the
-# caller's ROS_DOMAIN_ID is not used (the suite needs a block of domains, see test/domains.py).
+# The session's ROS domains: LPV_MPC_TEST_DOMAIN_BASE (the caller's), else the block with the
+# fewest domains in use; the caller's ROS_DOMAIN_ID is not used (the suite needs a block of
+# domains, see test/domains.py).
 _base = os.environ.get(domains.ENV, "").strip()
 os.environ[domains.ENV] = str(domains.check_base(int(_base)) if _base else domains.default_base())
 os.environ["ROS_DOMAIN_ID"] = str(domains.base())
