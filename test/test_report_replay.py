@@ -11,6 +11,8 @@ import shutil
 
 import pytest
 
+import domains
+
 from lpv_mpc_av import cli
 from lpv_mpc_av.params import thesis_preset
 from lpv_mpc_av.sim import simulate
@@ -21,11 +23,6 @@ NUMERIC = ("cross_track_rms_m", "cross_track_max_m", "position_rms_m", "position
            "heading_max_deg", "speed_rms_mps", "fitness", "qp_failures", "duration_s", "steps")
 
 
-def _domain() -> int:
-    """The session's own ROS domain (conftest): fixed ids were shared with other checkouts
-    running this file at the same time (cross-talk)."""
-    return int(os.environ["ROS_DOMAIN_ID"])
-
 
 @pytest.fixture(scope="module")
 def lockstep_bags(tmp_path_factory):
@@ -35,7 +32,7 @@ def lockstep_bags(tmp_path_factory):
     for k, controller in enumerate(("lpv", "lti")):
         out = root / controller
         r = run_closed_loop(SCENARIO, thesis_preset(SCENARIO, controller), mode="lockstep", duration=DURATION,
-                            out_dir=out, bag_dir=out / "bag", domain_id=_domain(), weights=None, timeout_s=240)
+                            out_dir=out, bag_dir=out / "bag", domain_id=domains.domain(22 + k), weights=None, timeout_s=240)
         assert r["ok"], r.get("error")
         bags[controller] = out / "bag"
     return bags
@@ -73,7 +70,7 @@ def test_replay_check_reproduces_recorded_commands(lockstep_bags, capsys):
     bag = str(lockstep_bags["lpv"])
     assert cli.main(["replay-check", bag, "--offline"]) == 0
     assert "OK" in capsys.readouterr().out
-    assert cli.main(["replay-check", bag, "--domain-id", str(_domain())]) == 0  # lock-step: no rate
+    assert cli.main(["replay-check", bag, "--domain-id", str(domains.domain(24))]) == 0  # lock-step: no rate
     out = capsys.readouterr().out
     assert "0 not answered" in out and "OK" in out
 

@@ -395,8 +395,10 @@ def run(args, rclpy_argv=None) -> int:
             raise BagError(f"chunk_duration must be positive, not {duration}")
         pnode.destroy_node()
         pnode = None
+        from lpv_mpc_av.procs import ros_distro  # ROS_DISTRO, or told by the installed rclpy
+        from .metadata import DEFAULT_DISTRO
         writer = BagWriter(output, version=version, chunk_size=chunk, flush_interval_s=duration,
-                           overwrite=args.overwrite)
+                           overwrite=args.overwrite, ros_distro=ros_distro() or DEFAULT_DISTRO)
         executor = make_executor(args.executor, context)
         events = "EventsExecutor" in type(executor).__name__
         recorder = RecorderNode(writer, topics=topics, record_all=record_all, depth=depth,

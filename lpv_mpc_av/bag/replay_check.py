@@ -240,7 +240,8 @@ def replay_ros(bag_dir, params: dict, *, timeout_s: float, domain_id: int | None
     pfile = log_dir / "replay_controller.yaml"
     pfile.write_text(yaml.safe_dump({"controller": {"ros__parameters": params}}, sort_keys=False))
     got: dict[int, np.ndarray] = {}
-    old = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "FASTDDS_DEFAULT_PROFILES_FILE", "RMW_IMPLEMENTATION")}
+    import os
+    old = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", *procs.profile_variables(env), "RMW_IMPLEMENTATION")}
     os.environ.update({k: env[k] for k in old})
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
