@@ -28,6 +28,14 @@ controller:
     osqp_check_termination: 8  # OSQP's default is 25; 8 measured fastest overall (bench/osqp_termination.py)
     nmpc_tol: 1.0e-04
     nmpc_max_iter: 10
+    # paths without usable timing (docs/paths.md): untimed nav_msgs/Path (all stamps equal) and
+    # timed paths whose accelerations break accel_min/accel_max by more than feasibility_margin
+    target_speed: 10.0        # m/s, planned speed on untimed paths (capped by vx_max, curvature)
+    lateral_accel_max: 2.0    # m/s^2, v^2 |kappa| bound of the planned speed
+    stop_at_end: true         # decelerate to vx_min at the path's end and hold it there
+    projection_window: 5.0    # m, arc-length search window around the previous projection
+    feasibility_margin: 0.2   # fraction over the acceleration limits a timed path may ask for
+    path_smoothing: 2.0       # m, moving cubic fit over arc length for heading and curvature
     # the controller's own prediction model (may differ from the plant's)
     mass: 1575.0
     inertia_z: 2875.0

@@ -205,6 +205,39 @@ class MPCSettings:
         return int(round(self.ts * 1e9))
 
 
+PATH_RANGES = {
+    "target_speed": (0.1, 200.0, "untimed paths: target speed [m/s] of the planned speed profile "
+                     "(capped by vx_max and the curvature limit)"),
+    "lateral_accel_max": (0.01, 50.0, "untimed paths: lateral acceleration bound v^2 |kappa| of the "
+                          "planned speed profile [m/s^2]"),
+    "projection_window": (0.1, 1e4, "arc-length window [m] around the previous projection searched "
+                          "for the vehicle's nearest path point; radius around the vehicle for "
+                          "re-projecting onto a new path"),
+    "feasibility_margin": (0.0, 10.0, "a timed path whose accelerations (from its stamps) exceed "
+                           "accel_min / accel_max by more than this fraction is followed in space "
+                           "at a re-planned speed [-]"),
+    "path_smoothing": (0.0, 100.0, "length [m] of the moving cubic fit over arc length that smooths "
+                       "the path's heading and curvature (0: none)"),
+}
+
+
+@dataclass(frozen=True)
+class PathSettings:
+    """How the controller follows paths without usable timing (see docs/paths.md): untimed paths
+    (all stamps equal) and timed paths whose speeds break the acceleration limits."""
+    target_speed: float = 10.0
+    lateral_accel_max: float = 2.0
+    stop_at_end: bool = True   # decelerate to vx_min at the path's end and hold it there
+    projection_window: float = 5.0
+    feasibility_margin: float = 0.2
+    path_smoothing: float = 2.0
+
+    def __post_init__(self):
+        _check_ranges(self, PATH_RANGES)
+        if not isinstance(self.stop_at_end, bool):
+            raise ParameterError(f"stop_at_end must be true or false, got {self.stop_at_end!r}")
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Everything a controller needs: formulation, vehicle model, constraints, weights, settings."""
@@ -213,6 +246,7 @@ class ControllerConfig:
     constraints: Constraints = field(default_factory=Constraints)
     weights: Weights = field(default_factory=Weights)
     mpc: MPCSettings = field(default_factory=MPCSettings)
+    path: PathSettings = field(default_factory=PathSettings)
 
     def __post_init__(self):
         if self.formulation not in CONTROLLERS:
@@ -280,11 +314,12 @@ def load_weights(spec: str, scenario: str | None = None) -> Weights:
 MPC_KEYS = {f.name for f in dataclasses.fields(MPCSettings)}
 CONSTRAINT_KEYS = {f.name for f in dataclasses.fields(Constraints)}
 VEHICLE_KEYS = {f.name for f in dataclasses.fields(VehicleParams)}
+PATH_KEYS = {f.name for f in dataclasses.fields(PathSettings)}
 
 
 def controller_config_from_params(params: dict, where: str = "controller") -> ControllerConfig:
     """Build a ControllerConfig from a flat ``ros__parameters`` mapping (as in config/controller.yaml)."""
-    known = MPC_KEYS | CONSTRAINT_KEYS | VEHICLE_KEYS | {"formulation", "q_diag", "r_diag"}
+    known = MPC_KEYS | CONSTRAINT_KEYS | VEHICLE_KEYS | PATH_KEYS | {"formulation", "q_diag", "r_diag"}
     extra = {k for k in params if k not in known}
     params = {k: v for k, v in params.items() if k in known}
     del extra  # node-only parameters (rates, topics, timeouts) are handled by the node
@@ -296,6 +331,7 @@ def controller_config_from_params(params: dict, where: str = "controller") -> Co
     kw["mpc"] = MPCSettings(**{k: params[k] for k in MPC_KEYS if k in params})
     kw["constraints"] = Constraints(**{k: params[k] for k in CONSTRAINT_KEYS if k in params})
     kw["vehicle"] = VehicleParams(**{k: params[k] for k in VEHICLE_KEYS if k in params})
+    kw["path"] = PathSettings(**{k: params[k] for k in PATH_KEYS if k in params})
     return ControllerConfig(**kw)
 
 

@@ -86,6 +86,11 @@ def controller_specs() -> list[Spec]:
                       f"diagonal of R (d delta, d a), each in [0, {P.WEIGHT_MAX:g}]; settable at run time"))
     for s in specs_from_ranges(P.CONSTRAINT_RANGES, d.constraints) + vehicle_specs():
         specs.append(Spec(s.name, s.default, s.description + RO_NOTE, s.lo, s.hi, True))
+    for s in specs_from_ranges(P.PATH_RANGES, d.path):
+        specs.append(Spec(s.name, s.default, s.description + RO_NOTE, s.lo, s.hi, True))
+    specs.append(Spec("stop_at_end", d.path.stop_at_end, "untimed paths: decelerate to vx_min at the "
+                      "path's end and hold it (false: keep the end speed along the last tangent)" + RO_NOTE,
+                      read_only=True))
     return specs
 
 

@@ -52,6 +52,8 @@ def controller_params(cfg: P.ControllerConfig) -> dict:
     out["r_diag"] = [float(v) for v in cfg.weights.r]
     out.update({f.name: float(getattr(cfg.constraints, f.name)) for f in dataclasses.fields(cfg.constraints)})
     out.update({f.name: float(getattr(cfg.vehicle, f.name)) for f in dataclasses.fields(cfg.vehicle)})
+    out.update({f.name: getattr(cfg.path, f.name) if f.name == "stop_at_end" else float(getattr(cfg.path, f.name))
+                for f in dataclasses.fields(cfg.path)})
     return out
 
 

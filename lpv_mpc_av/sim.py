@@ -6,6 +6,7 @@ from nav_msgs/Odometry (:func:`measure_state`), :class:`ControllerCore` and the 
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -51,11 +52,21 @@ def reference_waypoints(reference, duration: float, ts_ns: int, horizon: int):
 def simulate(reference, cfg: ControllerConfig, *, duration: float | None = None,
              plant_vehicle: VehicleParams | None = None, substeps: int = DEFAULT_SUBSTEPS, x0=None,
              abort_error_m: float = 100.0, progress=None, compute_metrics: bool = True) -> SimResult:
-    """Run the closed loop for ``duration`` seconds (default: the scenario's)."""
+    """Run the closed loop for ``duration`` seconds (default: the scenario's).
+
+    An untimed path (references.UntimedPath) goes to the controller untimed (its speed planned by
+    the controller, with the path's explicit target speed, if any, as ``target_speed``)."""
+    if getattr(reference, "untimed", False):
+        if reference.target_speed is not None:
+            cfg = cfg.replace(path=dataclasses.replace(cfg.path, target_speed=reference.target_speed))
+        reference = reference.planned(cfg)
     duration = float(reference.sim_time if duration is None else duration)
     ts_ns = cfg.mpc.ts_ns
     ts = ts_ns / NS_PER_S
-    wp, steps = reference_waypoints(reference, duration, ts_ns, cfg.mpc.horizon)
+    if getattr(reference, "untimed", False):
+        wp, steps = reference.untimed_waypoints(), int(round(duration * NS_PER_S / ts_ns))
+    else:
+        wp, steps = reference_waypoints(reference, duration, ts_ns, cfg.mpc.horizon)
     x0 = reference.initial_state() if x0 is None else np.asarray(x0, dtype=float)
     plant = Plant(plant_vehicle or cfg.vehicle, x0, substeps=substeps)
     core = ControllerCore(cfg)

@@ -20,7 +20,10 @@ THESIS_SCENARIOS = tuple(THESIS_WEIGHTS)
 def add_config_arguments(p):
     p.add_argument("--scenario", default="u_shape",
                    help="ramp, parabola, u_shape, lane_change or a CSV path of waypoints (t,X,Y or X,Y)")
-    p.add_argument("--speed", type=float, default=None, help="speed [m/s] for an untimed CSV path")
+    p.add_argument("--speed", type=float, default=None,
+                   help="target speed [m/s] for an untimed CSV path (X,Y): the controller plans the speed "
+                        "profile (curvature, acceleration limits, stop at the end); default: target_speed "
+                        "of config/controller.yaml")
     p.add_argument("--preset", choices=("auto", "thesis", "default"), default="auto",
                    help="thesis: Np = Nc = 10, Ts 0.05 s, thesis weights; default: config/controller.yaml; "
                         "auto: thesis for ramp/parabola/u_shape, default otherwise")

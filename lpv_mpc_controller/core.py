@@ -18,6 +18,7 @@ import numpy as np
 from lpv_mpc_av.msg_math import NS_PER_S
 from lpv_mpc_av.params import ControllerConfig
 from lpv_mpc_controller.mpc import MPC, MPCResult
+from reference_publisher.path_following import PathFollower
 from reference_publisher.sampling import (EXTRAPOLATED, IN_PAST, STARTS_LATER, WaypointError,
                                           Waypoints, horizon_reference)
 
@@ -39,6 +40,7 @@ class ControllerCore:
     def __init__(self, cfg: ControllerConfig, *, safe_decel: float = -1.0, u0=None):
         self.cfg = cfg
         self.mpc = MPC(cfg)
+        self.paths = PathFollower(cfg)  # untimed and infeasible timed paths (docs/paths.md)
         self.safe_decel = float(safe_decel)
         p = cfg.vehicle
         self.u_prev = np.array(u0 if u0 is not None else (0.0, p.mu * p.g), dtype=float)
@@ -83,13 +85,21 @@ class ControllerCore:
         if self.psi_cont is not None:
             psi = self.psi_cont + (psi - self.psi_cont + math.pi) % (2 * math.pi) - math.pi
         s = self.cfg.mpc
-        ref, flag = horizon_reference(waypoints, t_ns, s.ts_ns, s.horizon, psi)
+        try:
+            if self.paths.handles(waypoints):  # untimed / infeasible timed: planned from the geometry
+                ref, flag, note = self.paths.horizon_reference(waypoints, x, psi)
+            else:
+                (ref, flag), note = horizon_reference(waypoints, t_ns, s.ts_ns, s.horizon, psi), ""
+        except WaypointError as exc:
+            return self.safe_command(f"reference path rejected: {exc}")
         if flag & IN_PAST:
             return self.safe_command("reference path lies entirely in the past")
         level, message = OK, "ok"
         if flag & (EXTRAPOLATED | STARTS_LATER):
             level, message = WARN, ("reference path does not cover the horizon: extended along its last segment"
                                     if flag & EXTRAPOLATED else "reference path starts after the current time")
+        if note:
+            level, message = WARN, note
         x = x.copy()
         x[2] = psi
         if self.cfg.formulation == "lti" and self.mpc.operating_point is None:

@@ -185,6 +185,60 @@ class SplinePath(Reference):
                                (dx * ddy - dy * ddx) / v2)
 
 
+class UntimedPath(Reference):
+    """Untimed waypoints (X, Y): a geometric path whose speed the controller plans itself
+    (:mod:`reference_publisher.path_following`, docs/paths.md).
+
+    The controller receives :meth:`untimed_waypoints` (all stamps zero, as a planner's
+    nav_msgs/Path); :meth:`sample` gives the planned trajectory from the path's start at the
+    planned speed (initial state, metrics, a reference node streaming it as a timed path).
+    ``target_speed`` (None: the settings') overrides the settings' target speed and is the
+    controller's ``target_speed`` in :func:`lpv_mpc_av.sim.simulate`."""
+    untimed = True
+
+    def __init__(self, x, y, *, target_speed=None, name="path", settings=None, constraints=None,
+                 sim_time=None, ts: float = 0.05, horizon: int = 30):
+        import dataclasses
+
+        from lpv_mpc_av.params import Constraints, ParameterError, PathSettings
+        from reference_publisher.path_following import plan_path
+        from reference_publisher.sampling import WaypointError, untimed_waypoints
+        self.x = np.array(x, dtype=float)
+        self.y = np.array(y, dtype=float)
+        if self.x.ndim != 1 or self.x.shape != self.y.shape:
+            raise ReferenceError("a path needs X and Y columns of equal length")
+        self.target_speed = None if target_speed is None else float(target_speed)
+        self.name = name
+        settings = settings or PathSettings()
+        try:
+            if self.target_speed is not None:
+                settings = dataclasses.replace(settings, target_speed=self.target_speed)
+            self.settings, self.constraints = settings, constraints or Constraints()
+            self._wp = untimed_waypoints(self.x, self.y)
+            self._wp.validate()
+            self.plan = plan_path(self.x, self.y, self.settings, self.constraints, ts=ts, horizon=horizon)
+        except (WaypointError, ParameterError) as exc:
+            raise ReferenceError(f"{name}: {exc}") from None
+        self.t_end = self.plan.duration
+        self._sim_time = sim_time
+        self.sim_time = float(sim_time if sim_time is not None else self.t_end + 2.0)
+
+    def planned(self, cfg) -> "UntimedPath":
+        """The same waypoints planned as the controller of ``cfg`` (a params.ControllerConfig) plans
+        them (the explicit target speed stays)."""
+        return UntimedPath(self.x, self.y, target_speed=self.target_speed, name=self.name, settings=cfg.path,
+                           constraints=cfg.constraints, sim_time=self._sim_time, ts=cfg.mpc.ts,
+                           horizon=cfg.mpc.horizon)
+
+    def untimed_waypoints(self):
+        """sampling.Waypoints of the path as the controller receives it: all stamps zero."""
+        return self._wp
+
+    def _sample_inside(self, t):
+        x, y, psi, kap, v = self.plan.at(self.plan.s_at_time(t))
+        return ReferenceSample(t, x, y, psi, v, kap * v)
+
+
 def double_lane_change(speed: float = 15.0, offset: float = 3.5, length: float = 200.0) -> SplinePath:
     """Double lane change in the style of ISO 3888-1 (tanh shape, lateral offset ``offset``),
     driven at constant ``speed`` along its arc length."""
@@ -198,8 +252,10 @@ def double_lane_change(speed: float = 15.0, offset: float = 3.5, length: float =
 SCENARIOS = {"ramp": Ramp, "parabola": Parabola, "u_shape": UShape, "lane_change": double_lane_change}
 
 
-def load_csv_path(path, speed: float | None = None, name: str | None = None) -> SplinePath:
-    """A CSV of waypoints: columns ``t,X,Y`` (time-stamped) or ``X,Y`` (untimed, needs ``speed``).
+def load_csv_path(path, speed: float | None = None, name: str | None = None) -> Reference:
+    """A CSV of waypoints: columns ``t,X,Y`` (time-stamped: a SplinePath) or ``X,Y`` (untimed: an
+    UntimedPath, whose speed the controller plans with ``speed`` as the target speed, default the
+    controller's ``target_speed``).
 
     A header row naming the columns is optional; ``#`` lines are comments.
     """
@@ -227,9 +283,9 @@ def load_csv_path(path, speed: float | None = None, name: str | None = None) -> 
     name = name or path.stem
     if tcol is not None:
         return SplinePath(data[:, idx["x"]], data[:, idx["y"]], t=data[:, tcol], name=name)
-    if speed is None:
-        raise ReferenceError(f"{path}: untimed waypoints (X, Y) need a speed (--speed)")
-    return SplinePath(data[:, idx["x"]], data[:, idx["y"]], speed=speed, name=name)
+    if speed is not None and not (math.isfinite(speed) and speed > 0):
+        raise ReferenceError(f"{path}: the target speed must be positive, got {speed}")
+    return UntimedPath(data[:, idx["x"]], data[:, idx["y"]], target_speed=speed, name=name)
 
 
 def make_reference(spec: str, speed: float | None = None) -> Reference:

@@ -52,11 +52,20 @@ def test_csv_paths_timed_and_untimed(tmp_path):
     assert s.x[0] == pytest.approx(50.0, abs=1e-6) and s.y[0] == pytest.approx(12.5, abs=1e-3)
     untimed = tmp_path / "untimed.csv"
     untimed.write_text("\n".join(f"{x},{0.0}" for x in range(0, 101, 10)))
+    # untimed: the controller's planner sets the speed (target 5 m/s, braking to vx_min = 1 m/s at
+    # the end at 1.5 m/s^2, see docs/paths.md)
     ref2 = load_csv_path(untimed, speed=5.0)
-    assert ref2.t_end == pytest.approx(20.0)
-    assert ref2.sample([10.0]).x[0] == pytest.approx(50.0)
-    with pytest.raises(ReferenceError, match="speed"):
-        load_csv_path(untimed)
+    assert ref2.untimed and ref2.target_speed == 5.0
+    assert ref2.sample([10.0]).x[0] == pytest.approx(50.0, abs=1e-6)
+    brake = (5.0 ** 2 - 1.0 ** 2) / (2 * 1.5)   # braking distance [m]
+    assert ref2.t_end == pytest.approx((100 - brake) / 5.0 + (5.0 - 1.0) / 1.5, rel=1e-3)
+    assert load_csv_path(untimed).target_speed is None  # the controller's target_speed
+    with pytest.raises(ReferenceError, match="positive"):
+        load_csv_path(untimed, speed=-1.0)
+    dup = tmp_path / "dup.csv"
+    dup.write_text("X,Y\n0,0\n1,0\n1,0\n2,0\n")
+    with pytest.raises(ReferenceError, match="repeated points: poses 1 and 2"):
+        load_csv_path(dup)
     bad = tmp_path / "bad.csv"
     bad.write_text("t,X,Y\n0,0,0\n0,1,1\n")
     with pytest.raises(ReferenceError, match="strictly increasing"):

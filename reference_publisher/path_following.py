@@ -1,0 +1,416 @@
+"""Following paths without usable timing: untimed geometric paths (a nav_msgs/Path whose stamps are
+all equal, as Nav2 and most route planners publish) and timed paths whose speed profile breaks the
+acceleration limits. No ROS imports; see docs/paths.md for the equations and the behaviour.
+
+- :func:`path_geometry`: the path resampled on a uniform arc-length grid (``GRID_DS``), heading
+  and curvature from a C2 spline through the points (makima when the spacing is very uneven),
+  smoothed by a moving cubic fit (Savitzky-Golay) over ``path_smoothing`` metres of arc length;
+- :func:`speed_profile`: target speed, capped by the lateral-acceleration bound
+  v^2 |kappa| <= a_lat and by [vx_min, vx_max], then limited by the acceleration and deceleration
+  limits in a forward and a backward pass (exact, vectorised: v^2 is piecewise linear in s);
+- :func:`check_timed`: accelerations a timed path asks for (from its stamps) against the limits;
+- :class:`PathPlan`: geometry + speed profile; projection of the vehicle by arc length and the
+  horizon reference (n, 6) in the format of :func:`reference_publisher.sampling.horizon_reference`;
+- :class:`PathFollower`: what the controller core keeps between steps (the plan of the path in use,
+  the previous projection), re-planning when a different path arrives.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import Akima1DInterpolator, CubicSpline
+from scipy.signal import savgol_filter
+
+from reference_publisher.sampling import (EXTRAPOLATED, INFEASIBLE_TIMED, PATH_END, PLANNED, UNTIMED,
+                                          WaypointError, Waypoints)
+
+GRID_DS = 0.1            # arc-length step of the planning grid [m]
+MAX_GRID = 400_001       # grid points at most (a longer path gets a coarser grid)
+HEADING_WEIGHT = 2.0     # re-projection cost: metres per radian of heading difference
+UNEVEN_SPACING = 8.0     # max/min segment ratio above which makima replaces the C2 spline
+FEASIBILITY_BASELINE_S = 0.25  # accelerations of a timed path are taken over at least this time
+TWO_PI = 2.0 * math.pi
+
+
+def _wrap(a):
+    return (np.asarray(a) + math.pi) % TWO_PI - math.pi
+
+
+@dataclass
+class PathGeometry:
+    """A path on a uniform arc-length grid: s (N,), x, y, heading psi (unwrapped), curvature kappa."""
+    s: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    psi: np.ndarray
+    kappa: np.ndarray
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1])
+
+
+def path_geometry(x, y, smoothing: float = 2.0, ds: float = GRID_DS) -> PathGeometry:
+    """Resample the polyline (x, y) to a uniform arc-length grid and compute heading and curvature.
+
+    Raises WaypointError for fewer than 2 points, non-finite values, repeated consecutive points."""
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if x.ndim != 1 or x.shape != y.shape or x.shape[0] < 2:
+        raise WaypointError(f"a path needs at least 2 points, got {x.shape[0] if x.ndim == 1 else x.shape}")
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        raise WaypointError("the path has non-finite points")
+    seg = np.hypot(np.diff(x), np.diff(y))
+    if not np.all(seg > 1e-6):
+        i = int(np.flatnonzero(~(seg > 1e-6))[0])
+        raise WaypointError(f"path points {i} and {i + 1} are the same point ({x[i]:.6g}, {y[i]:.6g})")
+    s_raw = np.concatenate([[0.0], np.cumsum(seg)])
+    length = float(s_raw[-1])
+    n = min(MAX_GRID, max(2, int(math.ceil(length / ds)) + 1))
+    s = np.linspace(0.0, length, n)
+    h = length / (n - 1)
+    if x.shape[0] == 2:
+        f = s / length
+        xg, yg = x[0] + f * (x[1] - x[0]), y[0] + f * (y[1] - y[0])
+        dx, dy = np.full(n, (x[1] - x[0]) / length), np.full(n, (y[1] - y[0]) / length)
+        ddx = ddy = np.zeros(n)
+    else:
+        if seg.max() > UNEVEN_SPACING * seg.min():
+            ix, iy = (Akima1DInterpolator(s_raw, v, method="makima") for v in (x, y))
+        else:
+            ix, iy = (CubicSpline(s_raw, v, bc_type="natural") for v in (x, y))
+        xg, yg = ix(s), iy(s)
+        dx, dy, ddx, ddy = ix(s, 1), iy(s, 1), ix(s, 2), iy(s, 2)
+        w = int(round(smoothing / h)) // 2 * 2 + 1
+        if w >= 5 and n >= w:
+            sm = [savgol_filter(v, w, 3, deriv=d, delta=h, mode="interp")
+                  for v in (xg, yg) for d in (0, 1, 2)]
+            xg, dx, ddx, yg, dy, ddy = sm
+    sp2 = np.maximum(dx * dx + dy * dy, 1e-12)
+    psi = np.unwrap(np.arctan2(dy, dx))
+    kappa = (dx * ddy - dy * ddx) / sp2 ** 1.5
+    return PathGeometry(s=s, x=xg, y=yg, psi=psi, kappa=kappa)
+
+
+def speed_profile(s, kappa, v_target, *, a_lat: float, a_acc: float, a_dec: float, v_min: float,
+                  v_max: float, v_start: float | None = None, v_end: float | None = None) -> np.ndarray:
+    """The fastest speed profile v(s) with v <= v_target, v^2 |kappa| <= a_lat, v_min <= v <= v_max,
+    dv^2/ds <= 2 a_acc and -dv^2/ds <= 2 a_dec between grid points, v(0) <= v_start, v(end) <= v_end.
+
+    Where the curvature bound is below v_min, v_min wins (the model's domain). In v^2 the
+    acceleration limits are linear in s, so the forward and backward passes are running minima."""
+    s = np.asarray(s, dtype=float)
+    kappa = np.abs(np.asarray(kappa, dtype=float))
+    v_lim = np.minimum(np.broadcast_to(np.asarray(v_target, dtype=float), s.shape),
+                       np.sqrt(a_lat / np.maximum(kappa, 1e-300)))
+    u = np.clip(v_lim, v_min, v_max) ** 2
+    if v_start is not None:
+        u[0] = min(u[0], max(v_start, v_min) ** 2)
+    if v_end is not None:
+        u[-1] = min(u[-1], max(v_end, v_min) ** 2)
+    fa = 2.0 * a_acc * s
+    u = np.minimum(u, fa + np.minimum.accumulate(u - fa))
+    r = 2.0 * a_dec * (s[-1] - s)
+    u = np.minimum(u, r + np.minimum.accumulate((u - r)[::-1])[::-1])
+    return np.sqrt(u)
+
+
+@dataclass
+class TimedCheck:
+    """Verdict on a timed path: the accelerations and speed its stamps ask for."""
+    feasible: bool
+    accel_max: float   # largest required longitudinal acceleration [m/s^2]
+    accel_min: float   # most negative one
+    speed_max: float
+    message: str = ""
+
+
+def check_timed(wp: Waypoints, constraints, margin: float) -> TimedCheck:
+    """Accelerations the stamps of a timed path ask for, over a baseline of at least
+    FEASIBILITY_BASELINE_S, against accel_min/accel_max (and speed against vx_max), each widened by
+    ``margin`` (a fraction)."""
+    t = wp.t_ns
+    m = len(wp)
+    if m < 3:
+        return TimedCheck(True, 0.0, 0.0, 0.0)
+    dt_med = float(np.median(np.diff(t))) / 1e9
+    stride = max(1, int(math.ceil(FEASIBILITY_BASELINE_S / max(dt_med, 1e-9) - 1e-9)))
+    idx = np.arange(0, m, stride)
+    if idx[-1] != m - 1:
+        idx = np.append(idx, m - 1)
+    ts = t[idx].astype(float) / 1e9
+    dt = np.diff(ts)
+    v = np.hypot(np.diff(wp.x[idx]), np.diff(wp.y[idx])) / dt
+    if v.shape[0] >= 2:
+        a = np.diff(v) / (0.5 * (dt[:-1] + dt[1:]))
+        a_hi, a_lo = float(a.max()), float(a.min())
+    else:
+        a_hi = a_lo = 0.0
+    v_hi = float(v.max())
+    c = constraints
+    k = 1.0 + margin
+    bad = []
+    if a_hi > c.accel_max * k:
+        bad.append(f"{a_hi:.2f} m/s^2 of acceleration (accel_max {c.accel_max:g})")
+    if a_lo < c.accel_min * k:
+        bad.append(f"{-a_lo:.2f} m/s^2 of braking (accel_min {c.accel_min:g})")
+    if v_hi > c.vx_max * k:
+        bad.append(f"{v_hi:.2f} m/s (vx_max {c.vx_max:g})")
+    if not bad:
+        return TimedCheck(True, a_hi, a_lo, v_hi)
+    msg = ("timed path infeasible: it needs " + ", ".join(bad) + f" beyond the {margin:.0%} margin; "
+           "followed in space at a re-planned speed (its own speeds as the target)")
+    return TimedCheck(False, a_hi, a_lo, v_hi, msg)
+
+
+class PathPlan:
+    """A path's geometry with its planned speed profile; projection and horizon reference."""
+
+    def __init__(self, geom: PathGeometry, v: np.ndarray, *, v_min: float, v_max: float, a_acc: float,
+                 a_dec: float, stop_at_end: bool):
+        self.geom = geom
+        self.v = v
+        self.v_min, self.v_max = v_min, v_max
+        self.a_acc, self.a_dec = a_acc, a_dec
+        self.stop_at_end = stop_at_end
+        g = geom
+        self.h = g.length / (g.s.shape[0] - 1)
+        # time along the plan (trapezoidal in 1/v is not exact; constant acceleration per cell is)
+        self.t = np.concatenate([[0.0], np.cumsum(2.0 * np.diff(g.s) / (v[:-1] + v[1:]))])
+        self.c_end, self.s_end = math.cos(g.psi[-1]), math.sin(g.psi[-1])
+        self.c_0, self.s_0 = math.cos(g.psi[0]), math.sin(g.psi[0])
+
+    @property
+    def length(self) -> float:
+        return self.geom.length
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1])
+
+    # ------------------------------------------------------------------ sampling along s
+    def at(self, s):
+        """x, y, psi, kappa, v at arc lengths s (arrays); beyond the ends along the end tangents."""
+        g = self.geom
+        s = np.asarray(s, dtype=float)
+        x = np.interp(s, g.s, g.x)
+        y = np.interp(s, g.s, g.y)
+        psi = np.interp(s, g.s, g.psi)
+        kap = np.interp(s, g.s, g.kappa)
+        v = np.interp(s, g.s, self.v)
+        after, before = s > g.length, s < 0.0
+        if after.any():
+            d = s[after] - g.length
+            x[after] = g.x[-1] + self.c_end * d
+            y[after] = g.y[-1] + self.s_end * d
+            kap[after] = 0.0
+        if before.any():
+            x[before] = g.x[0] + self.c_0 * s[before]
+            y[before] = g.y[0] + self.s_0 * s[before]
+            kap[before] = 0.0
+        return x, y, psi, kap, v
+
+    def s_at_time(self, t):
+        """Arc length at plan time t (beyond the ends at the end speeds)."""
+        t = np.asarray(t, dtype=float)
+        s = np.interp(t, self.t, self.geom.s)
+        s = np.where(t > self.t[-1], self.geom.length + (t - self.t[-1]) * self.v[-1], s)
+        return np.where(t < 0.0, t * self.v[0], s)
+
+    # ------------------------------------------------------------------ projection
+    def _refine(self, j: int, px: float, py: float) -> float:
+        """Arc length of the point nearest (px, py) on the grid segments next to grid point j;
+        beyond the ends on the end tangents."""
+        g = self.geom
+        n = g.s.shape[0]
+        best_d, best_s = math.inf, float(g.s[j])
+        for a in (j - 1, j):
+            if a < 0 or a + 1 >= n:
+                continue
+            ex, ey = g.x[a + 1] - g.x[a], g.y[a + 1] - g.y[a]
+            L2 = ex * ex + ey * ey
+            f = ((px - g.x[a]) * ex + (py - g.y[a]) * ey) / L2 if L2 > 0 else 0.0
+            f = min(max(f, 0.0), 1.0)
+            d = math.hypot(px - g.x[a] - f * ex, py - g.y[a] - f * ey)
+            if d < best_d:
+                best_d, best_s = d, float(g.s[a] + f * (g.s[a + 1] - g.s[a]))
+        if j == n - 1:
+            along = (px - g.x[-1]) * self.c_end + (py - g.y[-1]) * self.s_end
+            if along > 0:
+                return g.length + along
+        if j == 0:
+            along = (px - g.x[0]) * self.c_0 + (py - g.y[0]) * self.s_0
+            if along < 0:
+                return along
+        return best_s
+
+    def project(self, px: float, py: float, psi: float, s_prev: float | None, window: float) -> float:
+        """Arc length of the vehicle at (px, py) heading psi.
+
+        With a previous projection: the nearest grid point within ``window`` metres of arc length
+        around it (so a self-crossing path is followed branch by branch). Without one, or when the
+        nearest point lies on the window's edge (the vehicle jumped): over the whole path, the point
+        minimising distance + HEADING_WEIGHT * |heading difference|, among the points within
+        ``window`` metres of the vehicle when there are any."""
+        g = self.geom
+        n = g.s.shape[0]
+        if s_prev is not None:
+            sp = min(max(s_prev, 0.0), g.length)
+            lo = max(0, int((sp - window) / self.h))
+            hi = min(n - 1, int(math.ceil((sp + window) / self.h)))
+            d2 = (g.x[lo:hi + 1] - px) ** 2 + (g.y[lo:hi + 1] - py) ** 2
+            j = lo + int(np.argmin(d2))
+            if not ((j == lo and lo > 0) or (j == hi and hi < n - 1)):
+                return self._refine(j, px, py)
+        d = np.hypot(g.x - px, g.y - py)
+        cost = d + HEADING_WEIGHT * np.abs(_wrap(g.psi - psi))
+        near = d <= window
+        if near.any():
+            cost = np.where(near, cost, np.inf)
+        return self._refine(int(np.argmin(cost)), px, py)
+
+    # ------------------------------------------------------------------ horizon reference
+    def horizon(self, s0: float, v_meas: float, n: int, ts: float, psi_now: float):
+        """Reference states for the steps 1..n (array (n, 6), as sampling.horizon_reference) and
+        the flags: from arc length s0 at the measured speed, the reference speed moves toward the
+        planned profile within the acceleration limits; past the end along the last tangent at the
+        end speed (vx_min when stopping at the end)."""
+        sg, vg = self.geom.s, self.v
+        v = min(max(float(v_meas), self.v_min), self.v_max)
+        s = float(s0)
+        up, down = self.a_acc * ts, self.a_dec * ts
+        s_h = np.empty(n)
+        v_h = np.empty(n)
+        for i in range(n):
+            vp = float(np.interp(s + v * ts, sg, vg))
+            vn = min(max(vp, v - down), v + up)
+            s += 0.5 * (v + vn) * ts
+            v = vn
+            s_h[i] = s
+            v_h[i] = v
+        x, y, psi, kap, _ = self.at(s_h)
+        psi0 = float(np.interp(s0, sg, self.geom.psi))
+        psi = psi + (psi_now + float(_wrap(psi0 - psi_now)) - psi0)
+        ref = np.empty((n, 6))
+        ref[:, 0] = v_h
+        ref[:, 1] = 0.0
+        ref[:, 2] = psi
+        ref[:, 3] = kap * v_h
+        ref[:, 4] = x
+        ref[:, 5] = y
+        flag = PLANNED
+        if s0 >= self.length - 1e-9:
+            flag |= PATH_END
+        elif s_h[-1] > self.length and not self.stop_at_end:
+            flag |= EXTRAPOLATED
+        return ref, flag
+
+
+def planning_accels(constraints, ts: float, horizon: int) -> tuple[float, float]:
+    """(acceleration, deceleration) the speed planner uses: the constraints' accel_max and
+    -accel_min, each at most what the command's rate limit (daccel_max per step) builds up within
+    half the prediction horizon, 0.5 * (daccel_max / ts) * (horizon * ts); a profile braking harder
+    than that cannot be followed (the MPC would see the braking too late to ramp up to it)."""
+    c = constraints
+    reach = 0.5 * c.daccel_max * horizon
+    return min(c.accel_max, reach), min(-c.accel_min, reach)
+
+
+def plan_path(x, y, settings, constraints, *, ts: float = 0.05, horizon: int = 30, v_target=None,
+              v_end=None, stop_at_end=None) -> PathPlan:
+    """PathPlan of the points (x, y): ``settings`` a params.PathSettings, ``constraints`` a
+    params.Constraints, ``ts`` and ``horizon`` the MPC's (see :func:`planning_accels`). ``v_target``: a target speed per grid point or a number (default
+    settings.target_speed); ``stop_at_end`` (default settings.stop_at_end) ends the profile at
+    vx_min, else at ``v_end`` (default: free)."""
+    geom = path_geometry(x, y, settings.path_smoothing)
+    c = constraints
+    a_acc, a_dec = planning_accels(constraints, ts, horizon)
+    if a_acc <= 0 or a_dec <= 0:
+        raise WaypointError(f"planning a speed profile needs accel_max > 0 and accel_min < 0, got "
+                            f"{c.accel_max:g} and {c.accel_min:g}")
+    stop = settings.stop_at_end if stop_at_end is None else stop_at_end
+    if v_target is None:
+        v_target = settings.target_speed
+    elif callable(v_target):
+        v_target = v_target(geom.s)
+    v = speed_profile(geom.s, geom.kappa, v_target, a_lat=settings.lateral_accel_max, a_acc=a_acc,
+                      a_dec=a_dec, v_min=c.vx_min, v_max=c.vx_max,
+                      v_end=c.vx_min if stop else v_end)
+    return PathPlan(geom, v, v_min=c.vx_min, v_max=c.vx_max, a_acc=a_acc, a_dec=a_dec, stop_at_end=stop)
+
+
+def _same_path(a: Waypoints, b: Waypoints) -> bool:
+    return (a is b) or (len(a) == len(b) and np.array_equal(a.t_ns, b.t_ns) and np.array_equal(a.x, b.x)
+                        and np.array_equal(a.y, b.y))
+
+
+class PathFollower:
+    """The controller core's path follower: which paths it takes over from the time-indexed
+    reference (untimed ones, timed ones failing :func:`check_timed`), their plans, the projection.
+
+    A path equal to the one in use (the same poses re-published) keeps the plan and the projection;
+    a different one is planned anew and the vehicle is re-projected onto it near its position and
+    heading (see :meth:`PathPlan.project`)."""
+
+    def __init__(self, cfg):
+        self.settings = cfg.path
+        self.constraints = cfg.constraints
+        self.ts = cfg.mpc.ts
+        self.n = cfg.mpc.horizon
+        self.source: Waypoints | None = None
+        self.plan: PathPlan | None = None
+        self.note = ""
+        self.s = None          # arc length of the last projection (None: none on this plan)
+        self.replans = 0
+
+    def handles(self, wp: Waypoints) -> bool:
+        """True for a (validated) untimed path and for a timed path its stamps make infeasible."""
+        if wp.kind == UNTIMED:
+            return True
+        if wp._feasibility is None:
+            wp._feasibility = check_timed(wp, self.constraints, self.settings.feasibility_margin)
+        return not wp._feasibility.feasible
+
+    def _use(self, wp: Waypoints) -> None:
+        if self.source is not None and _same_path(self.source, wp):
+            self.source = wp
+            return
+        if wp.kind == UNTIMED:
+            plan = plan_path(wp.x, wp.y, self.settings, self.constraints, ts=self.ts, horizon=self.n)
+            note = ""
+        else:
+            # the timed path's own speeds (segment chords over stamps) as the target profile
+            seg = np.hypot(np.diff(wp.x), np.diff(wp.y))
+            keep = np.concatenate([[True], seg > 1e-6])
+            sv = np.diff(wp.t_ns[keep]).astype(float) / 1e9
+            xk, yk = wp.x[keep], wp.y[keep]
+            if xk.shape[0] < 2:
+                raise WaypointError("timed path does not move: no geometry to follow")
+            vs = np.hypot(np.diff(xk), np.diff(yk)) / sv
+            s_mid = np.cumsum(np.hypot(np.diff(xk), np.diff(yk))) - 0.5 * np.hypot(np.diff(xk), np.diff(yk))
+            plan = plan_path(xk, yk, self.settings, self.constraints, ts=self.ts, horizon=self.n,
+                             v_target=lambda s: np.interp(s, s_mid, vs), v_end=float(vs[-1]),
+                             stop_at_end=False)
+            note = wp._feasibility.message
+        self.source, self.plan, self.note = wp, plan, note
+        self.s = None
+        self.replans += 1
+
+    def horizon_reference(self, wp: Waypoints, x, psi_now: float):
+        """(ref (n, 6), flags, note) for the measured state x = [Vx, Vy, psi, psidot, X, Y]:
+        ``note`` is a warning for the diagnostics ('' when none)."""
+        self._use(wp)
+        plan = self.plan
+        self.s = plan.project(float(x[4]), float(x[5]), float(x[2]), self.s, self.settings.projection_window)
+        ref, flag = plan.horizon(self.s, float(x[0]), self.n, self.ts, psi_now)
+        note = self.note
+        if note:
+            flag |= INFEASIBLE_TIMED
+        if flag & PATH_END:
+            end = (f"holding Vx = vx_min ({plan.v_min:g} m/s) along its last tangent: stop the vehicle "
+                   "below the controller's domain by other means" if plan.stop_at_end else
+                   f"continuing along its last tangent at {plan.v[-1]:.2f} m/s")
+            note = (note + "; " if note else "") + f"reached the end of the path ({plan.length:.1f} m): " + end
+        return ref, flag, note
