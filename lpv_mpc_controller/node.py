@@ -163,6 +163,8 @@ def make_node(context, stop):
         def covers(self, wp, t_ns) -> bool:
             if wp is None or len(wp) < 2:
                 return False
+            if wp.t_ns[0] == wp.t_ns[-1]:  # untimed (all stamps equal): no time window to wait for
+                return True
             return int(wp.t_ns[0]) <= t_ns and int(wp.t_ns[-1]) >= t_ns + self.cover_ns
 
         def try_lockstep(self, force: bool = False) -> bool:

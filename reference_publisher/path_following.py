@@ -4,7 +4,8 @@ acceleration limits. No ROS imports; see docs/paths.md for the equations and the
 
 - :func:`path_geometry`: the path resampled on a uniform arc-length grid (``GRID_DS``), heading
   and curvature from a C2 spline through the points (makima when the spacing is very uneven),
-  smoothed by a moving cubic fit (Savitzky-Golay) over ``path_smoothing`` metres of arc length;
+  smoothed by a moving cubic fit (Savitzky-Golay) over ``path_smoothing`` metres of arc length,
+  the curvature then averaged once more over the same length;
 - :func:`speed_profile`: target speed, capped by the lateral-acceleration bound
   v^2 |kappa| <= a_lat and by [vx_min, vx_max], then limited by the acceleration and deceleration
   limits in a forward and a backward pass (exact, vectorised: v^2 is piecewise linear in s);
@@ -21,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.interpolate import Akima1DInterpolator, CubicSpline
+from scipy.ndimage import uniform_filter1d
 from scipy.signal import savgol_filter
 
 from reference_publisher.sampling import (EXTRAPOLATED, INFEASIBLE_TIMED, PATH_END, PLANNED, UNTIMED,
@@ -31,6 +33,7 @@ MAX_GRID = 400_001       # grid points at most (a longer path gets a coarser gri
 HEADING_WEIGHT = 2.0     # re-projection cost: metres per radian of heading difference
 UNEVEN_SPACING = 8.0     # max/min segment ratio above which makima replaces the C2 spline
 FEASIBILITY_BASELINE_S = 0.25  # accelerations of a timed path are taken over at least this time
+ACCEL_USE = 0.6          # fraction of the acceleration constraints the speed planner plans with
 TWO_PI = 2.0 * math.pi
 
 
@@ -80,7 +83,7 @@ def path_geometry(x, y, smoothing: float = 2.0, ds: float = GRID_DS) -> PathGeom
         if seg.max() > UNEVEN_SPACING * seg.min():
             ix, iy = (Akima1DInterpolator(s_raw, v, method="makima") for v in (x, y))
         else:
-            ix, iy = (CubicSpline(s_raw, v, bc_type="natural") for v in (x, y))
+            ix, iy = (CubicSpline(s_raw, v) for v in (x, y))  # not-a-knot: no forced kappa = 0 at the ends
         xg, yg = ix(s), iy(s)
         dx, dy, ddx, ddy = ix(s, 1), iy(s, 1), ix(s, 2), iy(s, 2)
         w = int(round(smoothing / h)) // 2 * 2 + 1
@@ -91,6 +94,10 @@ def path_geometry(x, y, smoothing: float = 2.0, ds: float = GRID_DS) -> PathGeom
     sp2 = np.maximum(dx * dx + dy * dy, 1e-12)
     psi = np.unwrap(np.arctan2(dy, dx))
     kappa = (dx * ddy - dy * ddx) / sp2 ** 1.5
+    if x.shape[0] > 2 and w >= 5 and n >= w:
+        # the second derivative is the noisiest: average the curvature once more over the same
+        # length (keeps the total turning angle of a corner, spreads its peak over the window)
+        kappa = uniform_filter1d(kappa, w, mode="nearest")
     return PathGeometry(s=s, x=xg, y=yg, psi=psi, kappa=kappa)
 
 
@@ -309,13 +316,14 @@ class PathPlan:
 
 
 def planning_accels(constraints, ts: float, horizon: int) -> tuple[float, float]:
-    """(acceleration, deceleration) the speed planner uses: the constraints' accel_max and
-    -accel_min, each at most what the command's rate limit (daccel_max per step) builds up within
-    half the prediction horizon, 0.5 * (daccel_max / ts) * (horizon * ts); a profile braking harder
-    than that cannot be followed (the MPC would see the braking too late to ramp up to it)."""
+    """(acceleration, deceleration) the speed planner uses: ACCEL_USE of the constraints'
+    accel_max and -accel_min (a reference riding on the soft acceleration bound makes OSQP take
+    hundreds of iterations), each at most what the command's rate limit (daccel_max per step)
+    builds up within half the prediction horizon, 0.5 * (daccel_max / ts) * (horizon * ts): a
+    profile braking harder than that cannot be followed (the MPC would see it too late)."""
     c = constraints
     reach = 0.5 * c.daccel_max * horizon
-    return min(c.accel_max, reach), min(-c.accel_min, reach)
+    return min(ACCEL_USE * c.accel_max, reach), min(ACCEL_USE * -c.accel_min, reach)
 
 
 def plan_path(x, y, settings, constraints, *, ts: float = 0.05, horizon: int = 30, v_target=None,
