@@ -3,6 +3,7 @@
 controller:
   ros__parameters:
     formulation: lpv          # lpv | lpv-thesis | ltv | lti | nmpc
+    odometry_twist: auto      # Vy / yaw rate received as exactly 0 (kinematic odometry) are estimated; measured | estimated
     ts: 0.05                  # sampling time [s] (read-only at run time)
     horizon: 30               # prediction horizon Np [steps] (read-only); 1.5 s preview, see README
     control_horizon: 15       # control horizon Nc [steps] (read-only)

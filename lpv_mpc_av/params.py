@@ -152,6 +152,7 @@ THESIS_WEIGHTS = {
 }
 
 CONTROLLERS = ("lpv", "lpv-thesis", "ltv", "lti", "nmpc")
+ODOMETRY_TWIST = ("auto", "measured", "estimated")  # lpv_mpc_controller/odometry.py
 
 MPC_RANGES = {
     "ts": (1e-3, 1.0, "sampling time Ts [s]"),
@@ -247,11 +248,15 @@ class ControllerConfig:
     weights: Weights = field(default_factory=Weights)
     mpc: MPCSettings = field(default_factory=MPCSettings)
     path: PathSettings = field(default_factory=PathSettings)
+    odometry_twist: str = "auto"  # Vy / yaw rate of the odometry: auto | measured | estimated
 
     def __post_init__(self):
         if self.formulation not in CONTROLLERS:
             raise ParameterError(
                 f"controller {self.formulation!r} is not one of {', '.join(CONTROLLERS)}")
+        if self.odometry_twist not in ODOMETRY_TWIST:
+            raise ParameterError(
+                f"odometry_twist {self.odometry_twist!r} is not one of {', '.join(ODOMETRY_TWIST)}")
 
     def replace(self, **kw) -> "ControllerConfig":
         return dataclasses.replace(self, **kw)
@@ -319,13 +324,16 @@ PATH_KEYS = {f.name for f in dataclasses.fields(PathSettings)}
 
 def controller_config_from_params(params: dict, where: str = "controller") -> ControllerConfig:
     """Build a ControllerConfig from a flat ``ros__parameters`` mapping (as in config/controller.yaml)."""
-    known = MPC_KEYS | CONSTRAINT_KEYS | VEHICLE_KEYS | PATH_KEYS | {"formulation", "q_diag", "r_diag"}
+    known = MPC_KEYS | CONSTRAINT_KEYS | VEHICLE_KEYS | PATH_KEYS | {"formulation", "q_diag", "r_diag",
+                                                                   "odometry_twist"}
     extra = {k for k in params if k not in known}
     params = {k: v for k, v in params.items() if k in known}
     del extra  # node-only parameters (rates, topics, timeouts) are handled by the node
     kw = {}
     if "formulation" in params:
         kw["formulation"] = params["formulation"]
+    if "odometry_twist" in params:
+        kw["odometry_twist"] = params["odometry_twist"]
     if "q_diag" in params or "r_diag" in params:
         kw["weights"] = weights_from_params(params, where)
     kw["mpc"] = MPCSettings(**{k: params[k] for k in MPC_KEYS if k in params})

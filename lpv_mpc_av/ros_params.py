@@ -88,6 +88,9 @@ def controller_specs() -> list[Spec]:
         specs.append(Spec(s.name, s.default, s.description + RO_NOTE, s.lo, s.hi, True))
     for s in specs_from_ranges(P.PATH_RANGES, d.path):
         specs.append(Spec(s.name, s.default, s.description + RO_NOTE, s.lo, s.hi, True))
+    specs.append(Spec("odometry_twist", d.odometry_twist, "Vy and yaw rate of the odometry: auto (an exact 0 "
+                      "is estimated: kinematic odometry) | measured | estimated" + RO_NOTE, read_only=True,
+                      choices=P.ODOMETRY_TWIST))
     specs.append(Spec("stop_at_end", d.path.stop_at_end, "untimed paths: decelerate to vx_min at the "
                       "path's end and hold it (false: keep the end speed along the last tangent)" + RO_NOTE,
                       read_only=True))

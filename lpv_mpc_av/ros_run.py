@@ -46,7 +46,7 @@ class RunError(RuntimeError):
 
 def controller_params(cfg: P.ControllerConfig) -> dict:
     """The controller node's ``ros__parameters`` for a ControllerConfig (every controller.yaml key)."""
-    out = {"formulation": cfg.formulation}
+    out = {"formulation": cfg.formulation, "odometry_twist": cfg.odometry_twist}
     out.update({f.name: getattr(cfg.mpc, f.name) for f in dataclasses.fields(cfg.mpc)})
     out["q_diag"] = [float(v) for v in cfg.weights.q]
     out["r_diag"] = [float(v) for v in cfg.weights.r]

@@ -18,6 +18,7 @@ import numpy as np
 from lpv_mpc_av.msg_math import NS_PER_S
 from lpv_mpc_av.params import ControllerConfig
 from lpv_mpc_controller.mpc import MPC, MPCResult
+from lpv_mpc_controller.odometry import TwistCompletion
 from reference_publisher.path_following import PathFollower
 from reference_publisher.sampling import (EXTRAPOLATED, IN_PAST, STARTS_LATER, WaypointError,
                                           Waypoints, horizon_reference)
@@ -41,6 +42,7 @@ class ControllerCore:
         self.cfg = cfg
         self.mpc = MPC(cfg)
         self.paths = PathFollower(cfg)  # untimed and infeasible timed paths (docs/paths.md)
+        self.twist = TwistCompletion(cfg.odometry_twist, cfg.mpc.ts)  # kinematic odometry
         self.safe_decel = float(safe_decel)
         p = cfg.vehicle
         self.u_prev = np.array(u0 if u0 is not None else (0.0, p.mu * p.g), dtype=float)
@@ -81,6 +83,7 @@ class ControllerCore:
         if x[0] < self.cfg.constraints.vx_min * 0.5:
             return self.safe_command(f"Vx = {x[0]:.2f} m/s is outside the model's domain (Vx >= "
                                      f"{self.cfg.constraints.vx_min * 0.5:.2f} m/s)")
+        x = self.twist.complete(t_ns, x, self.last_stamp_ns, self.mpc.prev_x_pred)
         psi = float(x[2])
         if self.psi_cont is not None:
             psi = self.psi_cont + (psi - self.psi_cont + math.pi) % (2 * math.pi) - math.pi

@@ -378,3 +378,60 @@ def test_shipped_scenarios_are_feasible_timed_paths(scenario):
 
 
 # ---------------------------------------------------------------------------------- odometry
+@pytest.mark.parametrize("fields", ["vy", "yaw_rate", "both"])
+def test_kinematic_odometry_is_completed(fields):
+    """Odometry without Vy and / or yaw rate (both sent as 0): the figure-eight is still tracked
+    within 0.3 m with the default odometry_twist = auto; with 'measured' (taken as sent) a zero
+    yaw rate makes the controller steer ever harder and lose the path."""
+    x, y, dense = lemniscate(a=60.0, spacing=1.0)
+    ref = UntimedPath(x, y, target_speed=15.0)
+
+    def kinematic(m):
+        if fields in ("vy", "both"):
+            m[1] = 0.0
+        if fields in ("yaw_rate", "both"):
+            m[3] = 0.0
+        return m
+
+    def run(mode):
+        cfg = fig8_cfg(15.0).replace(odometry_twist=mode)
+        wp = ref.planned(cfg).untimed_waypoints()
+        steps = int(ref.planned(cfg).sim_time / 0.05)
+        try:
+            core, states, inputs, cmds = closed_loop(cfg, lambda k, c: wp, ref.planned(cfg).initial_state(), steps,
+                                                     measure=kinematic)
+        except Exception as exc:  # noqa: BLE001 - the plant leaving its domain counts as lost
+            return None, math.inf, str(exc)
+        return core, cross_track(states[:, 4:6], dense).max(), sum(not c.result.solved for c in cmds if c.result)
+
+    core, ct, fails = run("auto")
+    print(f"kinematic odometry ({fields} = 0), auto: cross-track max {ct:.3f} m, {fails} QP failures, "
+          f"estimated {core.twist.filled}")
+    assert ct < 0.3 and fails <= MAX_QP_FAILURES * 900
+    if fields != "vy":
+        assert core.twist.filled["yaw_rate"] > 500
+    if fields == "yaw_rate":
+        _, ct_raw, info = run("measured")
+        print(f"  taken as sent: cross-track max {ct_raw:.3f} m ({info})")
+        assert ct_raw > 1.0
+
+
+def test_twist_completion_leaves_measured_values_alone():
+    from lpv_mpc_controller.odometry import TwistCompletion
+    tc = TwistCompletion("auto", 0.05)
+    x0 = np.array([10.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    assert tc.complete(0, x0, None, None) is x0
+    x1 = np.array([10.0, 0.05, 0.01, 0.2, 0.5, 0.0])   # a dynamic estimator's values: kept
+    assert tc.complete(TS_NS, x1, None, None) is x1
+    x2 = np.array([10.0, 0.0, 0.03, 0.0, 1.0, 0.0])    # yaw rate 0 while the heading turns
+    out = tc.complete(2 * TS_NS, x2, None, None)
+    assert out[3] == pytest.approx(0.02 / 0.05) and x2[3] == 0.0
+    x3 = np.array([10.0, 0.0, 0.03, 0.0, 1.5, 0.0])    # straight: exact zeros stay
+    assert tc.complete(3 * TS_NS, x3, None, None) is x3
+    pred = np.zeros((31, 6))
+    pred[:, 1] = np.linspace(0.0, 0.3, 31)
+    out = tc.complete(4 * TS_NS, x3.copy(), 3 * TS_NS, pred)   # Vy from the MPC's prediction
+    assert out[1] == pytest.approx(0.01)
+    assert tc.complete(4 * TS_NS + 10 ** 9, x2, None, None) is x2  # after a gap: no estimate
+    with pytest.raises(P.ParameterError, match="odometry_twist"):
+        CFG.replace(odometry_twist="kinematic")
