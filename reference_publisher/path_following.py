@@ -279,13 +279,13 @@ class PathPlan:
         return self._refine(int(np.argmin(cost)), px, py)
 
     # ------------------------------------------------------------------ horizon reference
-    def horizon(self, s0: float, v_meas: float, n: int, ts: float, psi_now: float):
+    def horizon(self, s0: float, v0: float, n: int, ts: float, psi_now: float):
         """Reference states for the steps 1..n (array (n, 6), as sampling.horizon_reference) and
-        the flags: from arc length s0 at the measured speed, the reference speed moves toward the
-        planned profile within the acceleration limits; past the end along the last tangent at the
-        end speed (vx_min when stopping at the end)."""
+        the flags: from arc length s0 and reference speed v0 now, the reference speed moves toward
+        the planned profile within the planning accelerations; past the end along the last tangent
+        at the end speed (vx_min when stopping at the end)."""
         sg, vg = self.geom.s, self.v
-        v = min(max(float(v_meas), self.v_min), self.v_max)
+        v = min(max(float(v0), self.v_min), self.v_max)
         s = float(s0)
         up, down = self.a_acc * ts, self.a_dec * ts
         s_h = np.empty(n)
@@ -371,6 +371,7 @@ class PathFollower:
         self.plan: PathPlan | None = None
         self.note = ""
         self.s = None          # arc length of the last projection (None: none on this plan)
+        self.v_ref = None      # the reference speed planned for now by the previous step
         self.replans = 0
 
     def handles(self, wp: Waypoints) -> bool:
@@ -412,7 +413,12 @@ class PathFollower:
         self._use(wp)
         plan = self.plan
         self.s = plan.project(float(x[4]), float(x[5]), float(x[2]), self.s, self.settings.projection_window)
-        ref, flag = plan.horizon(self.s, float(x[0]), self.n, self.ts, psi_now)
+        # the reference speed continues from the previous step's plan (across replans too), not
+        # from the measured speed: anchored on the measurement it would follow a vehicle that
+        # falls behind (drag, tyre scrub) instead of asking it to speed up. At the start: Vx.
+        v0 = float(x[0]) if self.v_ref is None else self.v_ref
+        ref, flag = plan.horizon(self.s, v0, self.n, self.ts, psi_now)
+        self.v_ref = float(ref[0, 0])
         note = self.note
         if note:
             flag |= INFEASIBLE_TIMED

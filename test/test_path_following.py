@@ -296,6 +296,11 @@ def test_figure_eight_dense_noisy_points():
     print(f"figure-eight 5 cm points, 1 cm noise: cross-track max {ct.max():.3f} m, rms {np.sqrt(np.mean(ct ** 2)):.3f}"
           f", {r.qp_failures} QP failures")
     assert not r.aborted and r.qp_failures <= MAX_QP_FAILURES * len(r.inputs) and ct.max() < 0.3
+    # the vehicle keeps up with its planned speed (a reference anchored on the measured speed let
+    # it fall to 5 m/s here) and completes the lap
+    plan = r.reference.plan
+    s_end = np.hypot(r.states[-1, 4] - plan.geom.x[-1], r.states[-1, 5] - plan.geom.y[-1])
+    assert r.states[:, 0].max() > 0.9 * plan.v.max() and s_end < 5.0
 
 
 def test_lpv_mpc_sim_on_an_untimed_csv(tmp_path):
@@ -352,8 +357,11 @@ def test_flags_of_planned_references():
     wp = untimed_waypoints(x, 0 * x)
     cmd = core.compute(0, np.array([5.0, 0, 0, 0, 10.0, 0]), wp)
     assert cmd.level == OK and cmd.extra["coverage"] & PLANNED and not cmd.extra["coverage"] & PATH_END
+    # the reference speed continues from the previous step's (5 m/s), braking toward vx_min
     cmd = core.compute(TS_NS, np.array([1.0, 0, 0, 0, 50.5, 0]), wp)
     assert cmd.extra["coverage"] & PATH_END and "reached the end of the path" in cmd.message
+    assert np.all(np.diff(cmd.ref[:, 0]) < 0) and cmd.ref[0, 0] < 5.0
+    cmd = ControllerCore(CFG).compute(0, np.array([1.0, 0, 0, 0, 50.5, 0]), wp)  # at the end from the start
     assert cmd.ref[:, 0].max() == pytest.approx(CFG.constraints.vx_min)
     assert np.all(np.diff(cmd.ref[:, 4]) > 0) and np.all(cmd.ref[:, 4] > 50.5)  # ahead, on the tangent
     ref, _ = timed_figure_eight()
