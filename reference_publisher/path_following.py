@@ -184,6 +184,7 @@ class PathPlan:
         self.stop_at_end = stop_at_end
         g = geom
         self.h = g.length / (g.s.shape[0] - 1)
+        self._v_list = [float(e) for e in v]
         # time along the plan (trapezoidal in 1/v is not exact; constant acceleration per cell is)
         self.t = np.concatenate([[0.0], np.cumsum(2.0 * np.diff(g.s) / (v[:-1] + v[1:]))])
         self.c_end, self.s_end = math.cos(g.psi[-1]), math.sin(g.psi[-1])
@@ -284,14 +285,20 @@ class PathPlan:
         the flags: from arc length s0 and reference speed v0 now, the reference speed moves toward
         the planned profile within the planning accelerations; past the end along the last tangent
         at the end speed (vx_min when stopping at the end)."""
-        sg, vg = self.geom.s, self.v
+        sg = self.geom.s
+        vg = self._v_list
+        last = len(vg) - 1
+        inv_h = 1.0 / self.h
         v = min(max(float(v0), self.v_min), self.v_max)
         s = float(s0)
         up, down = self.a_acc * ts, self.a_dec * ts
         s_h = np.empty(n)
         v_h = np.empty(n)
         for i in range(n):
-            vp = float(np.interp(s + v * ts, sg, vg))
+            # the planned speed a step ahead (uniform grid: direct linear interpolation)
+            f = min(max((s + v * ts) * inv_h, 0.0), float(last))
+            j = min(int(f), last - 1)
+            vp = vg[j] + (f - j) * (vg[j + 1] - vg[j])
             vn = min(max(vp, v - down), v + up)
             s += 0.5 * (v + vn) * ts
             v = vn
