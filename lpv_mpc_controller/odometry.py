@@ -39,6 +39,10 @@ class TwistCompletion:
         self.prev = None          # (t_ns, psi) of the previous state
         self.filled = {"vy": 0, "yaw_rate": 0}
 
+    def reset(self) -> None:
+        """Forget the previous state (no estimate for the next one)."""
+        self.prev = None
+
     def complete(self, t_ns: int, x: np.ndarray, pred_t_ns: int | None, x_pred: np.ndarray | None) -> np.ndarray:
         """x (a copy when changed) with Vy and psidot completed; ``x_pred`` (N+1, 6) is the MPC's
         last predicted trajectory, starting at ``pred_t_ns``."""

@@ -381,6 +381,12 @@ class PathFollower:
         self.v_ref = None      # the reference speed planned for now by the previous step
         self.replans = 0
 
+    def reset(self) -> None:
+        """Forget the path in use, the projection and the reference speed (the next path is
+        planned anew and the vehicle projected onto it from scratch)."""
+        self.source = self.plan = self.s = self.v_ref = None
+        self.note = ""
+
     def handles(self, wp: Waypoints) -> bool:
         """True for a (validated) untimed path and for a timed path its stamps make infeasible."""
         if wp.kind == UNTIMED:

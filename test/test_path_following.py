@@ -443,3 +443,33 @@ def test_twist_completion_leaves_measured_values_alone():
     assert tc.complete(4 * TS_NS + 10 ** 9, x2, None, None) is x2  # after a gap: no estimate
     with pytest.raises(P.ParameterError, match="odometry_twist"):
         CFG.replace(odometry_twist="kinematic")
+
+
+def test_path_settings_are_controller_parameters():
+    from lpv_mpc_av.ros_params import controller_specs
+    from lpv_mpc_av.ros_run import controller_params
+    specs = {s.name: s for s in controller_specs()}
+    yaml = P.load_ros_params(P.config_path("controller.yaml"), "controller")
+    for name in list(P.PATH_RANGES) + ["stop_at_end", "odometry_twist"]:
+        assert name in specs and specs[name].read_only and name in yaml, name
+        assert specs[name].default == yaml[name], name
+    for name, (lo, hi, _d) in P.PATH_RANGES.items():
+        assert (specs[name].lo, specs[name].hi) == (lo, hi)
+    assert P.controller_config_from_params(yaml) == P.ControllerConfig()
+    cfg = CFG.replace(path=P.PathSettings(target_speed=7.0, stop_at_end=False), odometry_twist="measured")
+    assert P.controller_config_from_params(controller_params(cfg)) == cfg
+    for bad, reason in (({"lateral_accel_max": 0.0}, "lateral_accel_max = 0.0 is outside"),
+                        ({"stop_at_end": 1}, "stop_at_end must be true or false"),
+                        ({"projection_window": -1.0}, "projection_window")):
+        with pytest.raises(P.ParameterError, match=reason):
+            P.PathSettings(**bad)
+
+
+def test_follower_reset_forgets_the_path():
+    x = np.linspace(0, 50, 51)
+    core = ControllerCore(CFG)
+    core.compute(0, np.array([5.0, 0, 0, 0, 10.0, 0]), untimed_waypoints(x, 0 * x))
+    assert core.paths.plan is not None and core.paths.s == pytest.approx(10.0, abs=0.01)
+    core.paths.reset()
+    core.twist.reset()
+    assert core.paths.plan is None and core.paths.s is None and core.paths.v_ref is None and core.twist.prev is None
