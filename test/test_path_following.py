@@ -473,3 +473,32 @@ def test_follower_reset_forgets_the_path():
     core.paths.reset()
     core.twist.reset()
     assert core.paths.plan is None and core.paths.s is None and core.paths.v_ref is None and core.twist.prev is None
+
+
+def test_timed_paths_of_any_spacing_are_resampled_to_the_horizon():
+    """A timed path with irregular, sparse stamps (0.2-0.7 s apart, the U-shape's turn at 15 m/s):
+    the existing time interpolation resamples it to the horizon, it passes the feasibility check
+    and is tracked as closely as the dense one."""
+    ref = make_reference("u_shape")
+    rng = np.random.default_rng(5)
+    t = np.concatenate([[0.0], np.cumsum(rng.uniform(0.2, 0.7, 400))])
+    t = t[t < ref.t_end]
+    s = ref.sample(t)
+    t_ns = np.round(t * 1e9).astype(np.int64)
+    wp = Waypoints(t_ns=t_ns, x=s.x, y=s.y, yaw=s.psi)
+    cfg = CFG
+    core = ControllerCore(cfg)
+    assert wp.kind == TIMED and not core.paths.handles(wp)
+    x0 = ref.sample([40.0])
+    start = np.array([15.0, 0.0, x0.psi[0], 0.0, x0.x[0], x0.y[0]])
+    k0 = int(40.0 / 0.05)
+    plant = Plant(cfg.vehicle, start, substeps=4)
+    states = []
+    for k in range(k0, k0 + 800):   # 40 s .. 80 s: the whole semicircle
+        cmd = core.compute(k * TS_NS, measure_state(plant.x), wp)
+        assert cmd.level == OK and cmd.result.solved
+        plant.step(cmd.u, 0.05)
+        states.append(np.array(plant.x))
+    ct = cross_track(np.array(states)[:, 4:6], ref.path_xy(0.05))
+    print(f"U-shape turn from poses 0.2-0.7 s apart: cross-track max {ct.max():.3f} m")
+    assert ct.max() < 0.1
