@@ -33,7 +33,7 @@ controller:
     # timed paths whose accelerations break accel_min/accel_max by more than feasibility_margin
     target_speed: 10.0        # m/s, planned speed on untimed paths (capped by vx_max, curvature)
     lateral_accel_max: 2.0    # m/s^2, v^2 |kappa| bound of the planned speed
-    stop_at_end: true         # decelerate to vx_min at the path's end and hold it there
+    stop_at_end: true         # decelerate to 1.1 vx_min at the path's end and hold it there
     projection_window: 5.0    # m, arc-length search window around the previous projection
     feasibility_margin: 0.2   # fraction over the acceleration limits a timed path may ask for
     path_smoothing: 2.0       # m, moving cubic fit over arc length for heading and curvature

@@ -228,7 +228,7 @@ class PathSettings:
     (all stamps equal) and timed paths whose speeds break the acceleration limits."""
     target_speed: float = 10.0
     lateral_accel_max: float = 2.0
-    stop_at_end: bool = True   # decelerate to vx_min at the path's end and hold it there
+    stop_at_end: bool = True   # decelerate to just above vx_min (1.1 vx_min) at the end and hold it
     projection_window: float = 5.0
     feasibility_margin: float = 0.2
     path_smoothing: float = 2.0

@@ -91,7 +91,7 @@ def controller_specs() -> list[Spec]:
     specs.append(Spec("odometry_twist", d.odometry_twist, "Vy and yaw rate of the odometry: auto (an exact 0 "
                       "is estimated: kinematic odometry) | measured | estimated" + RO_NOTE, read_only=True,
                       choices=P.ODOMETRY_TWIST))
-    specs.append(Spec("stop_at_end", d.path.stop_at_end, "untimed paths: decelerate to vx_min at the "
+    specs.append(Spec("stop_at_end", d.path.stop_at_end, "untimed paths: decelerate to 1.1 vx_min at the "
                       "path's end and hold it (false: keep the end speed along the last tangent)" + RO_NOTE,
                       read_only=True))
     return specs

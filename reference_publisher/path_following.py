@@ -34,6 +34,7 @@ HEADING_WEIGHT = 2.0     # re-projection cost: metres per radian of heading diff
 UNEVEN_SPACING = 8.0     # max/min segment ratio above which makima replaces the C2 spline
 FEASIBILITY_BASELINE_S = 0.25  # accelerations of a timed path are taken over at least this time
 ACCEL_USE = 0.6          # fraction of the acceleration constraints the speed planner plans with
+STOP_SPEED = 1.1         # "stop" at the end: STOP_SPEED * vx_min (off the soft bound vx_min itself)
 TWO_PI = 2.0 * math.pi
 
 
@@ -338,7 +339,7 @@ def plan_path(x, y, settings, constraints, *, ts: float = 0.05, horizon: int = 3
     """PathPlan of the points (x, y): ``settings`` a params.PathSettings, ``constraints`` a
     params.Constraints, ``ts`` and ``horizon`` the MPC's (see :func:`planning_accels`). ``v_target``: a target speed per grid point or a number (default
     settings.target_speed); ``stop_at_end`` (default settings.stop_at_end) ends the profile at
-    vx_min, else at ``v_end`` (default: free)."""
+    STOP_SPEED * vx_min, else at ``v_end`` (default: free)."""
     geom = path_geometry(x, y, settings.path_smoothing)
     c = constraints
     a_acc, a_dec = planning_accels(constraints, ts, horizon)
@@ -352,7 +353,7 @@ def plan_path(x, y, settings, constraints, *, ts: float = 0.05, horizon: int = 3
         v_target = v_target(geom.s)
     v = speed_profile(geom.s, geom.kappa, v_target, a_lat=settings.lateral_accel_max, a_acc=a_acc,
                       a_dec=a_dec, v_min=c.vx_min, v_max=c.vx_max,
-                      v_end=c.vx_min if stop else v_end)
+                      v_end=STOP_SPEED * c.vx_min if stop else v_end)
     return PathPlan(geom, v, v_min=c.vx_min, v_max=c.vx_max, a_acc=a_acc, a_dec=a_dec, stop_at_end=stop)
 
 
@@ -436,8 +437,8 @@ class PathFollower:
         if note:
             flag |= INFEASIBLE_TIMED
         if flag & PATH_END:
-            end = (f"holding Vx = vx_min ({plan.v_min:g} m/s) along its last tangent: stop the vehicle "
-                   "below the controller's domain by other means" if plan.stop_at_end else
+            end = (f"holding Vx = {plan.v[-1]:.2f} m/s (just above vx_min) along its last tangent: stop the "
+                   "vehicle below the controller's domain by other means" if plan.stop_at_end else
                    f"continuing along its last tangent at {plan.v[-1]:.2f} m/s")
             note = (note + "; " if note else "") + f"reached the end of the path ({plan.length:.1f} m): " + end
         return ref, flag, note

@@ -112,12 +112,12 @@ def test_speed_profile_respects_every_bound(path, target, a_lat, smoothing, stop
     assert np.all(dv2 <= a_acc * (1 + 1e-7) + 1e-9)
     assert np.all(dv2 >= -a_dec * (1 + 1e-7) - 1e-9)
     if stop:
-        assert v[-1] == pytest.approx(c.vx_min)
+        assert c.vx_min * (1 - tol) <= v[-1] <= PF.STOP_SPEED * c.vx_min * (1 + tol)
     # the fastest such profile: every point is held by its own bound or by a neighbour's limit
     u = v ** 2
     lim = np.clip(np.minimum(target, np.sqrt(a_lat / np.maximum(np.abs(g.kappa), 1e-300))), c.vx_min, c.vx_max) ** 2
     if stop:
-        lim[-1] = min(lim[-1], c.vx_min ** 2)
+        lim[-1] = min(lim[-1], (PF.STOP_SPEED * c.vx_min) ** 2)
     ds = np.diff(g.s)
     held = np.isclose(u, lim, rtol=1e-7)
     held[1:] |= np.isclose(u[1:], u[:-1] + 2 * a_acc * ds, rtol=1e-7)
@@ -285,7 +285,7 @@ def test_figure_eight_untimed_is_tracked_within_0_3_m():
     # curvature-limited: in the lobes (radius ~28 m) the speed is held near sqrt(a_lat R)
     assert plan.v.min() < 7.0 < plan.v.max()
     # the lap is completed: the run ends past the path's end, at vx_min, with the end reported
-    assert vx[-1] == pytest.approx(CFG.constraints.vx_min, abs=0.1)
+    assert vx[-1] == pytest.approx(PF.STOP_SPEED * CFG.constraints.vx_min, abs=0.1)
     assert r.levels[-1] == WARN and r.levels[0] == OK
 
 
@@ -362,7 +362,7 @@ def test_flags_of_planned_references():
     assert cmd.extra["coverage"] & PATH_END and "reached the end of the path" in cmd.message
     assert np.all(np.diff(cmd.ref[:, 0]) < 0) and cmd.ref[0, 0] < 5.0
     cmd = ControllerCore(CFG).compute(0, np.array([1.0, 0, 0, 0, 50.5, 0]), wp)  # at the end from the start
-    assert cmd.ref[:, 0].max() == pytest.approx(CFG.constraints.vx_min)
+    assert cmd.ref[:, 0].max() == pytest.approx(PF.STOP_SPEED * CFG.constraints.vx_min)
     assert np.all(np.diff(cmd.ref[:, 4]) > 0) and np.all(cmd.ref[:, 4] > 50.5)  # ahead, on the tangent
     ref, _ = timed_figure_eight()
     wp, _ = reference_waypoints(ref, 10.0, CFG.mpc.ts_ns, CFG.mpc.horizon)

@@ -52,14 +52,14 @@ def test_csv_paths_timed_and_untimed(tmp_path):
     assert s.x[0] == pytest.approx(50.0, abs=1e-6) and s.y[0] == pytest.approx(12.5, abs=1e-3)
     untimed = tmp_path / "untimed.csv"
     untimed.write_text("\n".join(f"{x},{0.0}" for x in range(0, 101, 10)))
-    # untimed: the controller's planner sets the speed (target 5 m/s, braking to vx_min = 1 m/s at
+    # untimed: the controller's planner sets the speed (target 5 m/s, braking to 1.1 vx_min at
     # the end, see docs/paths.md)
     ref2 = load_csv_path(untimed, speed=5.0)
     assert ref2.untimed and ref2.target_speed == 5.0
     assert ref2.sample([10.0]).x[0] == pytest.approx(50.0, abs=1e-6)
     dec = min(0.6 * 4.0, 0.5 * 0.1 * 30)           # planned braking [m/s^2] (docs/paths.md)
-    brake = (5.0 ** 2 - 1.0 ** 2) / (2 * dec)       # braking distance [m]
-    assert ref2.t_end == pytest.approx((100 - brake) / 5.0 + (5.0 - 1.0) / dec, rel=1e-3)
+    brake = (5.0 ** 2 - 1.1 ** 2) / (2 * dec)       # braking distance [m] to 1.1 vx_min
+    assert ref2.t_end == pytest.approx((100 - brake) / 5.0 + (5.0 - 1.1) / dec, rel=1e-3)
     assert load_csv_path(untimed).target_speed is None  # the controller's target_speed
     with pytest.raises(ReferenceError, match="positive"):
         load_csv_path(untimed, speed=-1.0)
