@@ -3,6 +3,7 @@
 controller:
   ros__parameters:
     formulation: lpv          # lpv | lpv-thesis | ltv | lti | nmpc
+    odometry_twist: auto      # Vy / yaw rate received as exactly 0 (kinematic odometry) are estimated; measured | estimated
     ts: 0.05                  # sampling time [s] (read-only at run time)
     horizon: 30               # prediction horizon Np [steps] (read-only); 1.5 s preview, see README
     control_horizon: 15       # control horizon Nc [steps] (read-only)
@@ -29,6 +30,14 @@ controller:
     nmpc_tol: 1.0e-04
     nmpc_max_iter: 10
     actuation_delay: 0.0       # [s] command-to-wheel delay the controller predicts across (0 = off)
+    # paths without usable timing (docs/paths.md): untimed nav_msgs/Path (all stamps equal) and
+    # timed paths whose accelerations break accel_min/accel_max by more than feasibility_margin
+    target_speed: 10.0        # m/s, planned speed on untimed paths (capped by vx_max, curvature)
+    lateral_accel_max: 2.0    # m/s^2, v^2 |kappa| bound of the planned speed
+    stop_at_end: true         # decelerate to 1.1 vx_min at the path's end and hold it there
+    projection_window: 5.0    # m, arc-length search window around the previous projection
+    feasibility_margin: 0.2   # fraction over the acceleration limits a timed path may ask for
+    path_smoothing: 2.0       # m, moving cubic fit over arc length for heading and curvature
     # the controller's own prediction model (may differ from the plant's)
     mass: 1575.0
     inertia_z: 2875.0

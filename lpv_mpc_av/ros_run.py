@@ -46,12 +46,14 @@ class RunError(RuntimeError):
 
 def controller_params(cfg: P.ControllerConfig) -> dict:
     """The controller node's ``ros__parameters`` for a ControllerConfig (every controller.yaml key)."""
-    out = {"formulation": cfg.formulation}
+    out = {"formulation": cfg.formulation, "odometry_twist": cfg.odometry_twist}
     out.update({f.name: getattr(cfg.mpc, f.name) for f in dataclasses.fields(cfg.mpc)})
     out["q_diag"] = [float(v) for v in cfg.weights.q]
     out["r_diag"] = [float(v) for v in cfg.weights.r]
     out.update({f.name: float(getattr(cfg.constraints, f.name)) for f in dataclasses.fields(cfg.constraints)})
     out.update({f.name: float(getattr(cfg.vehicle, f.name)) for f in dataclasses.fields(cfg.vehicle)})
+    out.update({f.name: getattr(cfg.path, f.name) if f.name == "stop_at_end" else float(getattr(cfg.path, f.name))
+                for f in dataclasses.fields(cfg.path)})
     return out
 
 

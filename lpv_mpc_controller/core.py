@@ -19,6 +19,8 @@ from lpv_mpc_av.msg_math import NS_PER_S
 from lpv_mpc_av.params import ControllerConfig
 from lpv_mpc_controller.delay import DelayCompensator
 from lpv_mpc_controller.mpc import MPC, MPCResult
+from lpv_mpc_controller.odometry import TwistCompletion
+from reference_publisher.path_following import PathFollower
 from reference_publisher.sampling import (EXTRAPOLATED, IN_PAST, STARTS_LATER, WaypointError,
                                           Waypoints, horizon_reference)
 
@@ -40,6 +42,8 @@ class ControllerCore:
     def __init__(self, cfg: ControllerConfig, *, safe_decel: float = -1.0, u0=None):
         self.cfg = cfg
         self.mpc = MPC(cfg)
+        self.paths = PathFollower(cfg)  # untimed and infeasible timed paths (docs/paths.md)
+        self.twist = TwistCompletion(cfg.odometry_twist, cfg.mpc.ts)  # kinematic odometry
         self.safe_decel = float(safe_decel)
         p = cfg.vehicle
         self.u_prev = np.array(u0 if u0 is not None else (0.0, p.mu * p.g), dtype=float)
@@ -90,6 +94,7 @@ class ControllerCore:
         if x[0] < self.cfg.constraints.vx_min * 0.5:
             return self.safe_command(f"Vx = {x[0]:.2f} m/s is outside the model's domain (Vx >= "
                                      f"{self.cfg.constraints.vx_min * 0.5:.2f} m/s)")
+        x = self.twist.complete(t_ns, x, self.last_stamp_ns, self.mpc.prev_x_pred)
         psi = float(x[2])
         if self.psi_cont is not None:
             psi = self.psi_cont + (psi - self.psi_cont + math.pi) % (2 * math.pi) - math.pi
@@ -101,13 +106,21 @@ class ControllerCore:
             # the command decided now acts from t + delay: plan from the state predicted there
             x = self.delay.predict(t_ns, x)
             t_plan = int(t_ns) + self.delay.delay_ns
-        ref, flag = horizon_reference(waypoints, t_plan, s.ts_ns, s.horizon, x[2])
+        try:
+            if self.paths.handles(waypoints):  # untimed / infeasible timed: planned from the geometry
+                ref, flag, note = self.paths.horizon_reference(waypoints, x, x[2])
+            else:
+                (ref, flag), note = horizon_reference(waypoints, t_plan, s.ts_ns, s.horizon, x[2]), ""
+        except WaypointError as exc:
+            return self.safe_command(f"reference path rejected: {exc}")
         if flag & IN_PAST:
             return self.safe_command("reference path lies entirely in the past")
         level, message = OK, "ok"
         if flag & (EXTRAPOLATED | STARTS_LATER):
             level, message = WARN, ("reference path does not cover the horizon: extended along its last segment"
                                     if flag & EXTRAPOLATED else "reference path starts after the current time")
+        if note:
+            level, message = WARN, note
         if self.delay is not None and not self.delay.last_ok:
             level, message = WARN, "delay prediction left the model's domain: planned from the measured state"
         if self.cfg.formulation == "lti" and self.mpc.operating_point is None:

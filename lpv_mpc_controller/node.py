@@ -215,7 +215,8 @@ class ControllerNode(rclpy.node.Node):
         self.weights = self.cfg.weights
         s = self.cfg.mpc
         self.ts_ns = s.ts_ns
-        self.cover_ns = (s.horizon + 1) * s.ts_ns
+        # the horizon reference spans [t + delay, t + delay + (Np + 1) Ts] (actuation_delay: core.py)
+        self.cover_ns = (s.horizon + 1) * s.ts_ns + int(round(s.actuation_delay * 1e9))
         self.summary_path = v["summary_json"]
         self.frame_id = v["frame_id"]
         self.expect_path_frame = v["path_frame"]
@@ -605,6 +606,8 @@ class ControllerNode(rclpy.node.Node):
     def covers(self, wp, t_ns) -> bool:
         if wp is None or len(wp) < 2:
             return False
+        if wp.t_ns[0] == wp.t_ns[-1]:  # untimed (all stamps equal): no time window to wait for
+            return True
         return int(wp.t_ns[0]) <= t_ns and int(wp.t_ns[-1]) >= t_ns + self.cover_ns
 
     @property
