@@ -43,7 +43,6 @@ $(JAZZY_STAMP): setup.py setup.cfg requirements-ros-jazzy.txt package.xml $(DATA
 	$(JAZZY_BIN)/python -m pip install -q -e '.[ros-jazzy,test]'
 	$(JAZZY_BIN)/python -c "import setuptools" 2>/dev/null || $(JAZZY_BIN)/python -m pip install -q setuptools
 	PYTHONWARNINGS=ignore $(JAZZY_BIN)/python setup.py -q install_data --install-dir=$(CURDIR)/$(JAZZY_VENV)
-	$(JAZZY_BIN)/python -m lpv_mpc_av.tools.build_interfaces $(CURDIR)/$(JAZZY_VENV)
 	touch $(JAZZY_STAMP)
 
 demo: $(STAMP)

@@ -19,6 +19,10 @@ import pytest
 import yaml
 
 rclpy = pytest.importorskip("rclpy")
+# the interface packages are built into the Kilted venv (make venv: lpv_mpc_av.tools.build_interfaces);
+# the Jazzy venv of `make test` does not build them (the Kilted build wheels do not fit Jazzy)
+pytest.importorskip("ackermann_msgs.msg", reason="ackermann_msgs is not built into this venv")
+pytest.importorskip("autoware_control_msgs.msg", reason="autoware_control_msgs is not built into this venv")
 from ros_support import SpinningNode  # noqa: E402
 
 from av_plant_sim.node import read_trajectory  # noqa: E402
