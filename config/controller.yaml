@@ -1,6 +1,8 @@
 # LPV-MPC controller node (lpv_mpc_controller). Loaded by `ros2 run lpv_mpc_av controller
 # --ros-args --params-file config/controller.yaml` and by the ROS-free tools (lpv-mpc sim).
-controller:
+# `/**` applies to the node this file is given to, whatever its name or namespace
+# (`-r __ns:=/car1`); pass it to the controller only.
+/**:
   ros__parameters:
     formulation: lpv          # lpv | lpv-thesis | ltv | lti | nmpc
     ts: 0.05                  # sampling time [s] (read-only at run time)

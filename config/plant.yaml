@@ -1,5 +1,7 @@
 # Plant simulator node (av_plant_sim): vehicle parameters (thesis Table 3.1) and integration.
-plant:
+# `ros2 run lpv_mpc_av plant --ros-args --params-file config/plant.yaml`; `/**` applies to the node
+# this file is given to, whatever its name or namespace (`-r __ns:=/car1`).
+/**:
   ros__parameters:
     mass: 1575.0
     inertia_z: 2875.0

@@ -1,7 +1,7 @@
 """Validated parameter sets: vehicle, constraints, MPC weights and settings.
 
 One source of truth per parameter: these dataclasses define names, defaults and valid ranges;
-the YAML files in ``config/`` (``node_name: ros__parameters:`` format) carry the shipped values
+the YAML files in ``config/`` (``/**: ros__parameters:`` format) carry the shipped values
 and are loaded through :func:`load_ros_params`; the ROS nodes declare their parameters from the
 same field metadata (``RANGES``), so a value refused here is refused there with the same reason.
 """
@@ -231,26 +231,61 @@ def _from_mapping(cls, data: dict, where: str):
     return cls(**data)
 
 
-def load_ros_params(path, node_name: str | None = None) -> dict:
-    """The ``ros__parameters`` mapping of ``node_name`` (or the only node) in a ROS 2 YAML file."""
+def _glob_tokens(pattern: list[str], name: list[str]) -> bool:
+    """ROS parameter-file key matching: ``*`` is one token, ``**`` any number (also none)."""
+    if not pattern:
+        return not name
+    head, rest = pattern[0], pattern[1:]
+    if head == "**":
+        return any(_glob_tokens(rest, name[i:]) for i in range(len(name) + 1))
+    return bool(name) and head in ("*", name[0]) and _glob_tokens(rest, name[1:])
+
+
+def ros_params_key_matches(key: str, node_name: str, namespace: str | None = None) -> bool:
+    """Whether a parameter-file key (``/**``, ``plant``, ``/plant``, ``/car1/plant``, ``/**/plant``,
+    ...) applies to node ``node_name`` in ``namespace``. As in ROS, a key without a leading slash
+    is absolute (``plant`` = ``/plant``). ``namespace=None`` (a ROS-free tool that does not know
+    it) accepts a key for that node name in any namespace."""
+    tokens = [t for t in str(key).strip().split("/") if t]
+    if namespace is None:
+        return tokens == ["**"] or (bool(tokens) and tokens[-1] in (node_name, "*", "**"))
+    fqn = [t for t in namespace.split("/") if t] + [node_name]
+    return _glob_tokens(tokens, fqn)
+
+
+def load_ros_params(path, node_name: str | None = None, namespace: str | None = None) -> dict:
+    """The ``ros__parameters`` of ``node_name`` in a ROS 2 parameter file, merged in file order from
+    every section that applies to it (``/**``, ``node_name``, a namespaced ``/ns/node_name``,
+    wildcards; see :func:`ros_params_key_matches`), later sections overriding earlier ones as in
+    ROS. Without ``node_name`` the file must have exactly one section."""
     path = pathlib.Path(path)
     try:
         data = yaml.safe_load(path.read_text())
     except (OSError, yaml.YAMLError) as exc:
         raise ParameterError(f"cannot read parameter file {path}: {exc}") from None
     if not isinstance(data, dict) or not data:
-        raise ParameterError(f"{path}: expected 'node_name: ros__parameters: ...'")
+        raise ParameterError(f"{path}: expected '/**: ros__parameters: ...' or 'node_name: ros__parameters: ...'")
     if node_name is None:
         if len(data) != 1:
-            raise ParameterError(f"{path}: several nodes ({', '.join(data)}); name one")
-        node_name = next(iter(data))
-    key = node_name if node_name in data else ("/**" if "/**" in data else None)
-    if key is None:
-        raise ParameterError(f"{path}: no section for node {node_name!r}")
-    section = data[key] or {}
-    params = section.get("ros__parameters") if isinstance(section, dict) else None
-    if not isinstance(params, dict):
-        raise ParameterError(f"{path}: '{key}' has no ros__parameters mapping")
+            raise ParameterError(f"{path}: several nodes ({', '.join(map(str, data))}); name one")
+        keys = list(data)
+    else:
+        keys = [k for k in data if ros_params_key_matches(k, node_name, namespace)]
+        if namespace is None:
+            spaces = {tuple(t for t in str(k).split("/") if t)[:-1] for k in keys}
+            spaces = {ns for ns in spaces if not any("*" in t for t in ns)}
+            if len(spaces) > 1:
+                raise ParameterError(f"{path}: sections for {node_name!r} in several namespaces "
+                                     f"({', '.join(map(str, keys))}); name the namespace")
+    if not keys:
+        raise ParameterError(f"{path}: no section for node {node_name!r} (keys: {', '.join(map(str, data))})")
+    params: dict = {}
+    for key in keys:
+        section = data[key] or {}
+        p = section.get("ros__parameters") if isinstance(section, dict) else None
+        if not isinstance(p, dict):
+            raise ParameterError(f"{path}: '{key}' has no ros__parameters mapping")
+        params.update(p)
     return params
 
 
@@ -273,7 +308,8 @@ def load_weights(spec: str, scenario: str | None = None) -> Weights:
         data = yaml.safe_load(p.read_text()) or {}
     except yaml.YAMLError as exc:
         raise ParameterError(f"cannot read weights file {p}: {exc}") from None
-    params = load_ros_params(p, "controller" if isinstance(data, dict) and "controller" in data else None)
+    named = isinstance(data, dict) and any(ros_params_key_matches(k, "controller") for k in data)
+    params = load_ros_params(p, "controller" if named else None)
     return weights_from_params(params, where=str(p))
 
 

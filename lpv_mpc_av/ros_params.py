@@ -19,6 +19,7 @@ from lpv_mpc_av import params as P
 EXIT_OK = 0
 EXIT_RUNTIME = 1
 EXIT_CONFIG = 2
+EXIT_RUN_FAILED = 3  # the run failed: the plant diverged or left the model's domain (the log says why)
 
 # ``-h``/``--help`` text lists these; nodes fill it from their specs.
 DOUBLE, INTEGER, STRING, BOOL, DOUBLE_ARRAY = "double", "integer", "string", "bool", "double[]"

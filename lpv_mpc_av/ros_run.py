@@ -1,14 +1,24 @@
 """``lpv-mpc run``: the three ROS 2 nodes (plant, reference, controller) in closed loop over DDS.
 
     lpv-mpc run --scenario S --controller C [--mode lockstep|realtime] [--duration T]
-                [--bag DIR] [--out DIR] [--domain-id N] [--weights thesis|FILE]
+                [--bag DIR] [--out DIR] [--domain-id N] [--namespace NS] [--weights thesis|FILE]
 
 Each node runs as its own process (``python -m <module> --ros-args --params-file ...``) with a
-hard timeout, on the loopback DDS profile and the chosen ROS domain; the recorder joins when
-``--bag`` is given. The run waits for the plant to finish the scenario, stops the others by PID
-(SIGINT), and writes into ``--out``: ``params/*.yaml`` (exactly what each node got),
-``logs/*.log``, ``trajectory.csv`` (the plant's states and applied inputs), ``controller.json``
-(the controller's diagnostic counters) and ``summary.json`` (all of it plus tracking metrics).
+hard timeout, on the loopback DDS profile and the chosen ROS domain (and namespace); the
+recorder joins when ``--bag`` is given. The run's time origin is the nodes' shared start: the
+plant holds the vehicle until the controller's first command, then publishes ``vehicle/start``
+(t0) and runs ``duration`` from there, so however slow the start-up no step is lost; the start-up
+gets its own time limit (``--start-timeout``), the run after t0 another (``--timeout``).
+The run waits for the plant to finish, stops the others by PID (SIGINT), and writes into
+``--out``: ``params/*.yaml`` (exactly what each node got), ``logs/*.log``, ``trajectory.csv``
+(the plant's states and applied inputs), ``controller.json`` (the controller's diagnostic
+counters) and ``summary.json`` (all of it plus tracking metrics and what was achieved).
+
+Outcome (``summary.json`` ``outcome``, the printed summary and the exit status):
+``completed`` (0) the run did what was asked; ``failed`` (3) the vehicle diverged or left the
+model's domain (the plant's exit 3; the reason is reported); ``incomplete`` (1) it ran but short
+of what was asked (duration, steps, states missing from the bag); ``error`` (1) a node failed or
+a time limit passed; bad configuration exits 2.
 
 Python API: :func:`run_closed_loop` (used by ``lpv-mpc demo``, the benchmark and the tests).
 """
@@ -28,7 +38,9 @@ import yaml
 from lpv_mpc_av import metrics as M
 from lpv_mpc_av import params as P
 from lpv_mpc_av import procs
+from lpv_mpc_av.bag import topics as T
 from lpv_mpc_av.msg_math import NS_PER_S
+from lpv_mpc_av.ros_params import EXIT_CONFIG, EXIT_OK, EXIT_RUN_FAILED, EXIT_RUNTIME
 
 MODULES = {
     "plant": "av_plant_sim.node",
@@ -37,7 +49,12 @@ MODULES = {
     "recorder": "lpv_mpc_av.bag.recorder_node",
 }
 MODES = ("lockstep", "realtime")
-REALTIME_START_DELAY_S = 4.0   # wall seconds between starting the processes and t = 0 in realtime
+OUTCOMES = ("completed", "failed", "incomplete", "error")
+EXIT_FOR_OUTCOME = {"completed": EXIT_OK, "failed": EXIT_RUN_FAILED, "incomplete": EXIT_RUNTIME,
+                    "error": EXIT_RUNTIME}
+START_LINE = "started: t0 = "   # the plant's log line when it fixes the origin
+DEFAULT_START_TIMEOUT_S = 300.0  # start-up: processes, DDS discovery, a first numba compile on a loaded machine
+REALTIME_MIN_STEP_FRACTION = 0.9  # realtime: fewer controller steps than this share of duration/ts is reported
 
 
 class RunError(RuntimeError):
@@ -75,9 +92,10 @@ def _weights(weights, scenario):
     return P.load_weights(str(weights), scenario)  # unknown scenarios: the U-shape's, as thesis_preset
 
 
-def _write_params(path: pathlib.Path, node: str, params: dict) -> pathlib.Path:
+def _write_params(path: pathlib.Path, params: dict) -> pathlib.Path:
+    """A parameter file for one node: ``/**`` applies whatever its name and namespace."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(yaml.safe_dump({node: {"ros__parameters": params}}, sort_keys=False))
+    path.write_text(yaml.safe_dump({"/**": {"ros__parameters": params}}, sort_keys=False))
     return path
 
 
@@ -93,26 +111,58 @@ def recorder_available() -> bool:
         return False
 
 
+def namespace_args(namespace: str | None, sim: bool) -> list[str]:
+    """``--ros-args`` remappings for a run in ``namespace``: the node namespace and, in lock-step,
+    the run's own /clock (``<ns>/clock``), so several lock-step runs share one domain."""
+    ns = normalise_namespace(namespace)
+    if ns == "/":
+        return []
+    out = ["-r", f"__ns:={ns}"]
+    if sim:
+        out += ["-r", f"{T.CLOCK}:={ns}{T.CLOCK}"]
+    return out
+
+
+def normalise_namespace(namespace: str | None) -> str:
+    ns = "/" + (namespace or "").strip().strip("/")
+    if ns != "/" and not all(part and (part[0].isalpha() or part[0] == "_") and
+                             all(c.isalnum() or c == "_" for c in part) for part in ns[1:].split("/")):
+        raise RunError(f"namespace {namespace!r} is not a valid ROS namespace (letters, digits, _; "
+                       "tokens start with a letter or _)")
+    return ns
+
+
 def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", duration: float | None = None,
                     out_dir="out/run", bag_dir=None, domain_id: int | None = None, weights=None, *,
-                    speed: float | None = None, timeout_s: float | None = None, substeps: int | None = None,
-                    quiet: bool = True) -> dict:
+                    speed: float | None = None, timeout_s: float | None = None,
+                    start_timeout_s: float | None = None, substeps: int | None = None,
+                    namespace: str | None = None, quiet: bool = True) -> dict:
     """Run plant, reference and controller as processes in closed loop and return a summary dict.
 
     ``controller`` is a formulation name (lpv, lpv-thesis, ltv, lti, nmpc: config/controller.yaml with
     that formulation) or a params.ControllerConfig used as is. ``weights``: None keeps the
     config's, 'thesis' the thesis's PSO weights for the scenario, or a scenario name, a YAML file
-    (q_diag, r_diag) or a params.Weights.
-    Keys of the result: ok, error, scenario, controller, mode, duration_s, wall_s, realtime_factor,
-    exit_codes, out_dir, logs, params_files, trajectory_csv, bag_dir, controller_config (the node's
-    parameters), controller_summary (diagnostic counters), metrics (lpv_mpc_av.metrics.evaluate),
-    aborted. Raises RunError when the run cannot start (bad scenario, no recorder for ``bag_dir``);
-    a node that fails during the run gives ok = False and the reason in ``error``.
+    (q_diag, r_diag) or a params.Weights. ``namespace``: run the nodes (and the recorder) there
+    (``-r __ns:=NS``; in lock-step also ``/clock`` -> ``NS/clock``). ``start_timeout_s``: wall
+    seconds allowed from launching the processes to the shared start (default 300);
+    ``timeout_s``: wall seconds allowed from the start to the plant's end.
+
+    Keys of the result: ok (= outcome is completed), outcome (completed | failed | incomplete |
+    error), error (what went wrong, for failed/incomplete/error), failure (the plant's reason for a
+    failed run), issues (list: what was not achieved), scenario, controller, mode, namespace,
+    duration_s (requested), achieved_duration_s, steps_requested, steps (plant steps: lock-step
+    control periods, realtime published states), start_delay_s (launch to t0), origin_ns, wall_s,
+    realtime_factor, exit_codes, out_dir, logs, params_files, trajectory_csv, bag_dir,
+    controller_config (the node's parameters), controller_summary (diagnostic counters), metrics
+    (lpv_mpc_av.metrics.evaluate, times relative to t0), aborted. Raises RunError when the run
+    cannot start (bad scenario, no recorder for ``bag_dir``); a node that fails during the run
+    gives outcome error and the reason in ``error``.
     """
     from reference_publisher.references import ReferenceError, make_reference
 
     if mode not in MODES:
         raise RunError(f"mode {mode!r} is not one of {', '.join(MODES)}")
+    ns = normalise_namespace(namespace)
     try:
         reference = make_reference(scenario, speed=speed)
     except ReferenceError as exc:
@@ -139,37 +189,41 @@ def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", dur
     sim = mode == "lockstep"
     s = cfg.mpc
     ts = s.ts_ns / NS_PER_S
-    start_ns = 0 if sim else time.time_ns() + int(REALTIME_START_DELAY_S * NS_PER_S)
+    ros_args = namespace_args(ns, sim)
 
     cparams = controller_params(cfg)
     cparams.update({"mode": mode, "summary_json": str(ctl_json), "use_sim_time": sim})
     plant_params = dict(P.load_ros_params(P.config_path("plant.yaml"), "plant"))
     plant_params.update({"mode": mode, "scenario": scenario, "duration": duration, "ts": ts,
-                         "trajectory_csv": str(traj), "use_sim_time": False, "start_time_ns": start_ns,
+                         "trajectory_csv": str(traj), "use_sim_time": False,
                          "min_subscribers": 2 if bag_dir is not None else 1,
                          "start_delay": 0.5 if bag_dir is not None else 0.0})
     if substeps is not None:
         plant_params["substeps"] = int(substeps)
     ref_params = dict(P.load_ros_params(P.config_path("reference.yaml"), "reference"))
     window = max(float(ref_params.get("window", 4.0)), 2.0 * (s.horizon + 1) * ts + 2.0 / ref_params.get("rate", 10.0))
-    ref_params.update({"scenario": scenario, "spacing": ts, "window": window, "use_sim_time": sim,
-                       "start_time_ns": start_ns})
+    ref_params.update({"mode": mode, "scenario": scenario, "spacing": ts, "window": window})
     if speed:
         plant_params["speed"] = ref_params["speed"] = float(speed)
     files = {
-        "plant": _write_params(pdir / "plant.yaml", "plant", plant_params),
-        "reference": _write_params(pdir / "reference.yaml", "reference", ref_params),
-        "controller": _write_params(pdir / "controller.yaml", "controller", cparams),
+        "plant": _write_params(pdir / "plant.yaml", plant_params),
+        "reference": _write_params(pdir / "reference.yaml", ref_params),
+        "controller": _write_params(pdir / "controller.yaml", cparams),
     }
     if timeout_s is None:
-        timeout_s = (120.0 + 1.0 * duration) if sim else (60.0 + 1.5 * duration)
+        timeout_s = (120.0 + 1.0 * duration) if sim else (30.0 + 1.5 * duration)
+    if start_timeout_s is None:
+        start_timeout_s = DEFAULT_START_TIMEOUT_S
+    proc_timeout = start_timeout_s + timeout_s + 30.0  # the hard limit of every process
     started = []
-    result = {"ok": False, "error": "", "scenario": scenario, "controller": cfg.formulation, "mode": mode,
-              "duration_s": duration, "out_dir": str(out), "logs": {}, "params_files": {k: str(v) for k, v in
-                                                                                        files.items()},
+    result = {"ok": False, "outcome": "error", "error": "", "failure": "", "issues": [], "scenario": scenario,
+              "controller": cfg.formulation, "mode": mode, "namespace": ns, "duration_s": duration,
+              "out_dir": str(out), "logs": {}, "params_files": {k: str(v) for k, v in files.items()},
               "trajectory_csv": str(traj), "bag_dir": str(bag_dir) if bag_dir is not None else None,
               "domain_id": domain_id, "controller_config": cparams, "exit_codes": {}}
     t0 = time.monotonic()
+    t_start = None
+    rc = None
     try:
         if bag_dir is not None:
             ready = logs / "recorder.ready"
@@ -178,7 +232,9 @@ def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", dur
                                               "--ready-file", str(ready))
             if sim:
                 rec_cmd.append("--use-sim-time")
-            rec = procs.start("recorder", rec_cmd, env=env, log_dir=logs, timeout_s=timeout_s + 30)
+            if ros_args:
+                rec_cmd += ["--ros-args", *ros_args]
+            rec = procs.start("recorder", rec_cmd, env=env, log_dir=logs, timeout_s=proc_timeout + 30)
             started.append(rec)
             # the recorder's subscriptions exist before any node publishes (nothing is missed)
             limit = time.monotonic() + 30.0
@@ -190,28 +246,41 @@ def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", dur
                 time.sleep(0.05)
         for name in ("reference", "controller", "plant"):
             if name == "plant" and bag_dir is not None:
-                _wait_for_recorder(started[0], ("/reference/path", "/control/command", "/diagnostics"))
-            cmd = procs.python_module_cmd(MODULES[name], "--ros-args", "--params-file", str(files[name]))
-            started.append(procs.start(name, cmd, env=env, log_dir=logs, timeout_s=timeout_s + 20))
+                _wait_for_recorder(started[0], [T.resolve(t, ns) for t in (T.REFERENCE, T.COMMAND)]
+                                   + [T.DIAGNOSTICS])
+            cmd = procs.python_module_cmd(MODULES[name], "--ros-args", "--params-file", str(files[name]), *ros_args)
+            started.append(procs.start(name, cmd, env=env, log_dir=logs, timeout_s=proc_timeout))
         by_name = {p.name: p for p in started}
         plant = by_name["plant"]
-        deadline = time.monotonic() + timeout_s
+        t_launch = time.monotonic()
         while True:
             rc = plant.poll()
+            if t_start is None and START_LINE in plant.log_text():
+                t_start = time.monotonic()
             if rc is not None:
                 break
             for p in started:
                 if p is not plant and p.popen.poll() is not None:
                     raise RunError(f"{p.name} exited with code {p.popen.returncode} during the run:\n{_tail(p)}")
-            if time.monotonic() > deadline:
-                raise RunError(f"the run did not finish within {timeout_s:.0f} s (plant log:\n{_tail(plant)})")
+            now = time.monotonic()
+            if t_start is None and now > t_launch + start_timeout_s:
+                raise RunError(f"no shared start within {start_timeout_s:.0f} s: the plant never got a first "
+                               f"command (plant log:\n{_tail(plant)}\ncontroller log:\n{_tail(by_name['controller'])})")
+            if t_start is not None and now > t_start + timeout_s:
+                raise RunError(f"the run did not finish within {timeout_s:.0f} s of its start (plant log:\n"
+                               f"{_tail(plant)})")
             time.sleep(0.05)
         wall = time.monotonic() - t0
-        if rc != 0:
+        if rc == EXIT_RUN_FAILED:
+            result["outcome"] = "failed"
+        elif rc != 0:
             raise RunError(f"plant exited with code {rc}:\n{_tail(plant)}")
-        result["ok"] = True
+        else:
+            result["outcome"] = "completed"
+        result["start_delay_s"] = (t_start - t0) if t_start is not None else None
     except RunError as exc:
         result["error"] = str(exc)
+        result["outcome"] = "error"
         wall = time.monotonic() - t0
     finally:
         # controller and reference first, the recorder last (it drains what DDS delivered)
@@ -220,33 +289,104 @@ def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", dur
             result["exit_codes"][p.name] = p.stop(grace_s=10.0 if p.name == "recorder" else 5.0)
             result["logs"][p.name] = str(p.log_path)
     for name, code in result["exit_codes"].items():
-        if code not in (0, None) and result["ok"]:
-            result["ok"] = False
+        if name == "plant" and code == EXIT_RUN_FAILED and result["outcome"] == "failed":
+            continue
+        if code not in (0, None) and result["outcome"] != "error":
+            result["outcome"] = "error"
             result["error"] = f"{name} exited with code {code} when stopped: see {result['logs'][name]}"
     result["wall_s"] = wall
     if ctl_json.exists():
         result["controller_summary"] = json.loads(ctl_json.read_text())
     if traj.exists():
-        from av_plant_sim.node import read_trajectory, trajectory_info
-        t_ns, states, inputs, aborted = read_trajectory(traj)
-        result["aborted"] = aborted
-        info = trajectory_info(traj)
-        if len(t_ns) > 1:
-            t = (t_ns - t_ns[0]) / NS_PER_S
-            qp_fail = result.get("controller_summary", {}).get("qp_failures", 0)
-            result["metrics"] = M.evaluate(t, states, inputs, reference, cfg.constraints, cfg.vehicle,
-                                           qp_failures=qp_fail)
-            result["sim_time_s"] = float(t[-1])
-            if sim and "loop_wall_s" in info:
-                result["loop_wall_s"] = float(info["loop_wall_s"])
-                result["realtime_factor"] = float(t[-1]) / max(result["loop_wall_s"], 1e-9)
+        _add_trajectory(result, traj, reference, cfg, sim)
     if bag_dir is not None and result["exit_codes"].get("recorder") == 0:
+        _check_bag(result, bag_dir, traj, ns)
         _annotate_bag(bag_dir, scenario, {k: v for k, v in cparams.items()
                                           if k not in ("mode", "summary_json", "use_sim_time")}, result)
+    _judge(result, duration, ts, sim)
     (out / "summary.json").write_text(json.dumps(result, indent=1, default=str))
     if not quiet:
         print_summary(result)
     return result
+
+
+def _add_trajectory(result: dict, traj: pathlib.Path, reference, cfg, sim: bool) -> None:
+    """Metrics and achieved figures from the plant's trajectory (times relative to its origin)."""
+    from av_plant_sim.node import read_trajectory, trajectory_info
+    t_ns, states, inputs, aborted = read_trajectory(traj)
+    info = trajectory_info(traj)
+    result["aborted"] = aborted
+    if aborted and result["outcome"] == "failed":
+        result["failure"] = aborted
+    origin = int(info["origin_ns"]) if info.get("origin_ns", "None") not in ("None", "") else (
+        int(t_ns[0]) if len(t_ns) else None)
+    result["origin_ns"] = origin
+    result["steps"] = max(0, len(t_ns) - 1)
+    if "hold_wall_s" in info:
+        result["hold_wall_s"] = float(info["hold_wall_s"])
+    if len(t_ns) > 1:
+        t = (t_ns - origin) / NS_PER_S
+        qp_fail = result.get("controller_summary", {}).get("qp_failures", 0)
+        result["metrics"] = M.evaluate(t, states, inputs, reference, cfg.constraints, cfg.vehicle,
+                                       qp_failures=qp_fail)
+        result["sim_time_s"] = result["achieved_duration_s"] = float(t[-1])
+        if "loop_wall_s" in info:
+            result["loop_wall_s"] = float(info["loop_wall_s"])
+            if sim:
+                result["realtime_factor"] = float(t[-1]) / max(result["loop_wall_s"], 1e-9)
+    else:
+        result["sim_time_s"] = result["achieved_duration_s"] = 0.0
+
+
+def _check_bag(result: dict, bag_dir, traj: pathlib.Path, ns: str) -> None:
+    """Does the bag hold every state of the run (the trajectory's stamps)?"""
+    if not traj.exists():
+        return
+    from av_plant_sim.node import read_trajectory
+    try:
+        from lpv_mpc_av.bag.reader import read_bag
+        t_ns, _x, _u, _a = read_trajectory(traj)
+        topic = T.resolve(T.STATE, ns)
+        stamps = {m.header.stamp.sec * NS_PER_S + m.header.stamp.nanosec
+                  for _t, m in read_bag(bag_dir, [topic]).get(topic, [])}
+    except Exception as exc:  # noqa: BLE001 - a bag that cannot be read is reported, not fatal here
+        result["issues"].append(f"the bag could not be read back: {type(exc).__name__}: {exc}")
+        return
+    wanted = {int(t) for t in t_ns}
+    result["bag_states"] = len(wanted & stamps)
+    missing = len(wanted - stamps)
+    if missing:
+        result["issues"].append(f"the bag holds {len(wanted) - missing} of the run's {len(wanted)} states "
+                                f"({missing} missing)")
+
+
+def _judge(result: dict, duration: float, ts: float, sim: bool) -> None:
+    """Compare what was achieved with what was asked; set outcome, ok and error."""
+    steps_req = int(round(duration / ts)) if sim else None
+    result["steps_requested"] = steps_req
+    if result["outcome"] in ("completed", "failed"):
+        issues = result["issues"]
+        if result["outcome"] == "completed":
+            achieved = result.get("achieved_duration_s", 0.0)
+            if achieved < duration - (0.5 * ts if sim else max(2 * ts, 0.05)):
+                issues.insert(0, f"ran {achieved:.3f} s of the {duration:g} s asked")
+            if sim and result.get("steps") != steps_req:
+                issues.append(f"{result.get('steps')} of {steps_req} control periods")
+            c = result.get("controller_summary")
+            if not sim and c is not None:
+                want = duration / ts
+                if c.get("steps", 0) < REALTIME_MIN_STEP_FRACTION * want:
+                    issues.append(f"the controller answered {c.get('steps', 0)} of the run's {want:.0f} periods")
+            elif not sim and c is None:
+                issues.append("the controller wrote no summary")
+            if issues:
+                result["outcome"] = "incomplete"
+                result["error"] = "; ".join(issues)
+        elif result["outcome"] == "failed":
+            result["error"] = f"the run failed: {result.get('failure') or 'the plant exited with code 3'}"
+            if issues:
+                result["error"] += "; " + "; ".join(issues)
+    result["ok"] = result["outcome"] == "completed"
 
 
 def _wait_for_recorder(rec: procs.ManagedProcess, topics, timeout_s: float = 15.0) -> None:
@@ -278,13 +418,20 @@ def _annotate_bag(bag_dir, scenario, params, result) -> None:
 
 
 def print_summary(r: dict) -> None:
-    status = "ok" if r["ok"] else "FAILED"
+    status = {"completed": "ok", "failed": "FAILED (the run failed)", "incomplete": "INCOMPLETE",
+              "error": "ERROR"}[r.get("outcome", "error")]
     loop = (f"; closed loop {r['loop_wall_s']:.2f} s, {r['realtime_factor']:.1f}x real time"
             if r.get("realtime_factor") else "")
-    print(f"lpv-mpc run: {r['scenario']} / {r['controller']} / {r['mode']}: {status} "
-          f"({r.get('sim_time_s', 0.0):.2f} s simulated, {r['wall_s']:.2f} s wall with start-up{loop})")
+    ns = f" in {r['namespace']}" if r.get("namespace", "/") != "/" else ""
+    print(f"lpv-mpc run: {r['scenario']} / {r['controller']} / {r['mode']}{ns}: {status} "
+          f"({r.get('sim_time_s', 0.0):.2f} s of {r['duration_s']:g} s asked, {r.get('steps', 0)} steps"
+          + (f" of {r['steps_requested']}" if r.get("steps_requested") is not None else "")
+          + f"; {r['wall_s']:.2f} s wall with start-up{loop})")
+    if r.get("start_delay_s") is not None:
+        print(f"  shared start {r['start_delay_s']:.2f} s after launch (t0 = "
+              f"{(r.get('origin_ns') or 0) / NS_PER_S:.3f} s; nothing of the scenario is lost to the start-up)")
     if r.get("error"):
-        print(f"error: {r['error']}")
+        print(f"error: {r['error']}" if r.get("outcome") != "failed" else f"  {r['error']}")
     m = r.get("metrics")
     if m:
         print(f"  cross-track max {m['cross_track_max_m']:.4f} m, rms {m['cross_track_rms_m']:.4f} m; "
@@ -294,7 +441,7 @@ def print_summary(r: dict) -> None:
         print(f"  controller: {c['steps']} steps ({c['warn']} warn, {c['error']} error, {c['safe']} safe), "
               f"{c['qp_failures']} QP failures, {c['deadline_misses']} deadline misses, max step "
               f"{c['step_ms_max']:.2f} ms, max latency {c['latency_max_ms']:.2f} ms")
-    if r.get("aborted"):
+    if r.get("aborted") and r.get("outcome") != "failed":
         print(f"  aborted: {r['aborted']}")
     print(f"  outputs: {r['out_dir']} (summary.json, trajectory.csv, controller.json, params/)")
     print(f"  logs:    {', '.join(f'{k}: {v}' for k, v in r['logs'].items())}")
@@ -310,23 +457,34 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", default="lpv", choices=P.CONTROLLERS, help="MPC formulation (default lpv)")
     parser.add_argument("--mode", default="lockstep", choices=MODES,
                         help="lockstep: simulated time, deterministic (default); realtime: wall clock")
-    parser.add_argument("--duration", type=float, default=None, help="seconds to run (default: the scenario's)")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="seconds to run from the shared start (default: the scenario's)")
     parser.add_argument("--bag", default=None, metavar="DIR", help="record the run into this bag directory")
     parser.add_argument("--out", default="out/run", metavar="DIR", help="outputs and logs (default out/run)")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID or 42)")
-    parser.add_argument("--timeout", type=float, default=None, help="give up after this many wall seconds")
+    parser.add_argument("--namespace", default=None, metavar="NS",
+                        help="run the nodes in this ROS namespace (lock-step: with their own NS/clock)")
+    parser.add_argument("--timeout", type=float, default=None,
+                        help="give up this many wall seconds after the shared start (default: lockstep "
+                             "120 + duration, realtime 30 + 1.5 x duration)")
+    parser.add_argument("--start-timeout", type=float, default=None,
+                        help=f"give up when the nodes have not started the run after this many wall seconds "
+                             f"(default {DEFAULT_START_TIMEOUT_S:g})")
 
 
 def run(args) -> int:
+    """Exit status: 0 completed, 3 the run failed (diverged / left the model's domain), 1 incomplete
+    or a node error, 2 bad configuration."""
     from lpv_mpc_av.sim_cli import build_config
     try:
         cfg, _preset = build_config(args, args.controller)
         r = run_closed_loop(args.scenario, cfg, args.mode, args.duration, args.out, args.bag,
-                            args.domain_id, None, speed=args.speed, timeout_s=args.timeout, quiet=False)
+                            args.domain_id, None, speed=args.speed, timeout_s=args.timeout,
+                            start_timeout_s=args.start_timeout, namespace=args.namespace, quiet=False)
     except (RunError, P.ParameterError, FileNotFoundError) as exc:
         print(f"lpv-mpc run: error: {exc}", file=sys.stderr)
-        return 2
-    return 0 if r["ok"] else 1
+        return EXIT_CONFIG
+    return EXIT_FOR_OUTCOME[r["outcome"]]
 
 
 def main(argv=None) -> int:

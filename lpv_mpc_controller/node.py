@@ -38,8 +38,8 @@ LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR"}
 
 def node_specs() -> list[Spec]:
     return [
-        Spec("mode", "lockstep", "lockstep (one step per state, simulated time) | realtime (timer at 1/ts)",
-             read_only=True, choices=MODES),
+        Spec("mode", "realtime", "realtime (timer at 1/ts; default) | lockstep (one step per state, simulated "
+             "time)", read_only=True, choices=MODES),
         Spec("state_timeout", 0.5, "a state older than this [s, node clock] gets the safe command", 1e-3, 3600.0),
         Spec("lockstep_wait", 5.0, "lockstep: wall seconds to wait for a reference covering the horizon "
              "before answering with the safe command", 0.01, 3600.0),
@@ -193,8 +193,8 @@ def make_node(context, stop):
                 while now > self.tick0 + (self.tick_n + 1) * period:
                     self.tick_n += 1
                     self.n["deadline_misses"] += 1
-            if self.latest is None:
-                return
+            if self.latest is None or (self.last_cmd is None and self.waypoints is None):
+                return  # no command before there are a state and a reference (the plant holds until the first)
             t_ns, x, t_recv = self.latest
             if t_ns == self.last_used:  # no new state since the last step: hold, unless it went stale
                 age = (self.get_clock().now().nanoseconds - t_ns) / NS_PER_S

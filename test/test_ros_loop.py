@@ -1,8 +1,10 @@
 """The closed loop over DDS: plant, reference and controller as separate processes (lpv-mpc run).
 
 Lock-step runs must reproduce the ROS-free closed loop (lpv_mpc_av.sim.simulate) to 1e-9 in every
-state and input, and track like the thesis (LPV-MPC with the thesis's weights): cross-track
-below 0.01 m on the ramp and the parabola, below 0.15 m on the U-shape, over the full runs.
+state and input, relative to the run's time origin (the wall clock at the plant's start rounded to
+a whole second: stamps are t0 + k Ts, simulate() starts at 0), and track like the thesis (LPV-MPC
+with the thesis's weights): cross-track below 0.01 m on the ramp and the parabola, below 0.15 m on
+the U-shape, over the full runs.
 A real-time run of 20 s at 20 Hz must report zero deadline misses on /diagnostics.
 """
 import os
@@ -14,7 +16,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 from ros_support import SpinningNode  # noqa: E402
 
-from av_plant_sim.node import read_trajectory  # noqa: E402
+from av_plant_sim.node import read_trajectory, trajectory_info  # noqa: E402
 from lpv_mpc_av import params as P  # noqa: E402
 from lpv_mpc_av.ros_run import controller_params, run_closed_loop  # noqa: E402
 from lpv_mpc_av.sim import simulate  # noqa: E402
@@ -58,7 +60,10 @@ def test_lockstep_equals_simulate(lockstep_runs, scenario):
     assert not aborted and not sim.aborted
     assert states.shape == sim.states.shape and inputs.shape == sim.inputs.shape
     ts_ns = cfg.mpc.ts_ns
-    assert np.array_equal(t_ns, np.arange(len(t_ns), dtype=np.int64) * ts_ns)
+    origin = int(trajectory_info(r["trajectory_csv"])["origin_ns"])
+    assert origin == r["origin_ns"] and origin % 10**9 == 0  # a whole second of the wall clock ...
+    assert abs(origin - time.time_ns()) < 3600 * 10**9       # ... of today, not 1970
+    assert np.array_equal(t_ns - origin, np.arange(len(t_ns), dtype=np.int64) * ts_ns)
     err_x = float(np.max(np.abs(states - sim.states)))
     err_u = float(np.max(np.abs(inputs - sim.inputs)))
     print(f"{scenario}: {len(t_ns) - 1} steps, max |state - simulate| = {err_x:.3g}, "
@@ -72,6 +77,7 @@ def test_lockstep_equals_simulate(lockstep_runs, scenario):
 def test_lockstep_tracking(lockstep_runs, scenario):
     _cfg, r = lockstep_runs[scenario]
     assert r["ok"], r["error"]
+    assert r["outcome"] == "completed" and r["steps"] == r["steps_requested"] and not r["issues"]
     m = r["metrics"]
     assert m["duration_s"] == pytest.approx(make_reference(scenario).sim_time)
     print(f"{scenario}: cross-track max {m['cross_track_max_m']:.4f} m, rms {m['cross_track_rms_m']:.4f} m")
@@ -106,6 +112,8 @@ def test_realtime_20s_at_20hz_no_deadline_misses(tmp_path):
     finally:
         listener.close()
     assert r["ok"], r["error"]
+    assert r["outcome"] == "completed" and not r["issues"]
+    assert r["achieved_duration_s"] == pytest.approx(20.0, abs=0.05)  # from the shared start
     s = r["controller_summary"]
     print(f"realtime: {s['steps']} steps, {s['deadline_misses']} deadline misses, max step "
           f"{s['step_ms_max']:.2f} ms, max state-to-command latency {s['latency_max_ms']:.2f} ms")

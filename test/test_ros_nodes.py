@@ -328,9 +328,9 @@ def test_nodes_stay_on_loopback_and_stop_cleanly(tmp_path):
     """The three installed launchers in a lock-step run: UDP only on 127.0.0.1; SIGINT and
     SIGTERM both end a node with exit 0 and no traceback."""
     dom = domain(3)
-    common = ["-p", "scenario:=ramp"]
-    ref = start_node("reference", common + ["-p", "use_sim_time:=true"], dom, tmp_path)
-    ctl = start_node("controller", ["-p", "use_sim_time:=true", "-p", "horizon:=10", "-p", "control_horizon:=10"],
+    common = ["-p", "scenario:=ramp", "-p", "mode:=lockstep"]
+    ref = start_node("reference", common, dom, tmp_path)
+    ctl = start_node("controller", ["-p", "mode:=lockstep", "-p", "horizon:=10", "-p", "control_horizon:=10"],
                      dom, tmp_path)
     plant = start_node("plant", common + ["-p", "duration:=5000.0"], dom, tmp_path)
     nodes = [ref, ctl, plant]
@@ -373,6 +373,8 @@ BAD_CONFIGS = [
     ("plant", ["-p", "initial_state:=[1.0, 2.0]"], "initial_state needs 6"),
     ("plant", ["-p", "mode:=fast"], "mode = 'fast' is not one of"),
     ("plant", ["-p", "mass:=-5.0"], "parameter mass"),
+    ("plant", ["-p", "start_time_ns:=5"], "start_time_ns is for lockstep"),
+    ("reference", ["-p", "mode:=fast"], "mode = 'fast' is not one of"),
 ]
 
 

@@ -42,7 +42,7 @@ def main(argv=None) -> int:
     subs = []
     for spec in list(args.topics) + list(args.latched):
         topic, _, msgtype = spec.partition("=")
-        msgtype = msgtype or TOPIC_TYPES[topic]
+        msgtype = msgtype or TOPIC_TYPES.get(topic) or TOPIC_TYPES[topic.lstrip("/")]
         latched = spec in args.latched
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL if latched

@@ -222,7 +222,7 @@ class Run:
         return _path(msg, (t - self.t0_ns) / NS)
 
 
-def load_run(bag_dir, *, require=(T.STATE, T.COMMAND)) -> Run:
+def load_run(bag_dir, *, require=(T.resolve(T.STATE), T.resolve(T.COMMAND))) -> Run:
     """The run contract's topics as numpy arrays (see :class:`Run`)."""
     bag_dir = pathlib.Path(bag_dir)
     msgs = read_bag(bag_dir, require=require)
@@ -232,7 +232,7 @@ def load_run(bag_dir, *, require=(T.STATE, T.COMMAND)) -> Run:
     def rel(ns_list):
         return (np.asarray(ns_list, dtype=np.int64) - t0) / NS
 
-    st = msgs.get(T.STATE, [])
+    st = msgs.get(T.resolve(T.STATE), [])
     log = [t for t, _ in st]
     state = StateSeries(
         t=rel(log), log_ns=np.asarray(log, dtype=np.int64),
@@ -244,7 +244,7 @@ def load_run(bag_dir, *, require=(T.STATE, T.COMMAND)) -> Run:
         x=np.array([m.pose.pose.position.x for _, m in st], dtype=float),
         y=np.array([m.pose.pose.position.y for _, m in st], dtype=float))
 
-    cm = msgs.get(T.COMMAND, [])
+    cm = msgs.get(T.resolve(T.COMMAND), [])
     delta, acc = [], []
     for _, m in cm:
         names = list(m.name)
@@ -264,13 +264,13 @@ def load_run(bag_dir, *, require=(T.STATE, T.COMMAND)) -> Run:
                             delta=np.array(delta, dtype=float), a=np.array(acc, dtype=float))
 
     diags = []
-    for t, m in msgs.get(T.DIAGNOSTICS, []):
+    for t, m in msgs.get(T.resolve(T.DIAGNOSTICS), []):
         for s in m.status:
             level = s.level if isinstance(s.level, int) else int.from_bytes(bytes(s.level), "little")
             diags.append(DiagnosticSample(t=(t - t0) / NS, name=s.name, level=int(level),
                                           message=s.message,
                                           values={kv.key: kv.value for kv in s.values}))
-    full = msgs.get(T.FULL_PATH, [])
+    full = msgs.get(T.resolve(T.FULL_PATH), [])
     full_path = _path(full[-1][1], (full[-1][0] - t0) / NS) if full else None
     return Run(path=bag_dir, t0_ns=t0, counts={k: len(v) for k, v in msgs.items()},
                state=state, command=command, diagnostics=diags, full_path=full_path,

@@ -74,7 +74,9 @@ class Recorder:
     def __init__(self, node, writer, *, topics, record_all, depth, discovery_period, ready_file=None):
         self.node = node
         self.writer = writer
-        self.topics = list(topics)
+        # relative contract names resolve in the node's namespace; recorded under the resolved names
+        self.topics = [node.resolve_topic_name(t) for t in topics]
+        self.types = {node.resolve_topic_name(k): v for k, v in TOPIC_TYPES.items()}
         self.record_all = record_all
         self.depth = depth
         self.subscriptions = {}
@@ -110,12 +112,13 @@ class Recorder:
         from .qos import QosProfile
         from .rosutil import message_class
         from .topics import LATCHED
+        latched = {self.node.resolve_topic_name(t) for t in LATCHED}
         for topic in self.topics:
-            msgtype = TOPIC_TYPES.get(topic)
+            msgtype = self.types.get(topic)
             if msgtype is None:
                 continue
             request = QosProfile(history="keep_last", depth=self.depth, reliability="reliable",
-                                 durability="transient_local" if topic in LATCHED else "volatile")
+                                 durability="transient_local" if topic in latched else "volatile")
             try:
                 cls = message_class(msgtype)
             except (UnknownMessageTypeError, BagError) as exc:
@@ -155,7 +158,7 @@ class Recorder:
                 self.failed.add(topic)
                 continue
             msgtype = types[0]
-            expected = TOPIC_TYPES.get(topic)
+            expected = self.types.get(topic)
             if expected and expected != msgtype and not self.record_all:
                 log.warning(f"{topic} is published as {msgtype}, the run contract says {expected}; "
                             "recording what is published")

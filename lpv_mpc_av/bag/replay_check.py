@@ -81,9 +81,10 @@ def controller_params(bag_dir, params_file=None) -> dict:
 def recorded_commands(bag_dir) -> dict[int, np.ndarray]:
     """state stamp [ns] -> recorded (delta, a)."""
     from .reader import read_bag
-    msgs = read_bag(bag_dir, [T.COMMAND], require=(T.COMMAND, T.STATE, T.REFERENCE))
+    command, state, reference = T.resolve(T.COMMAND), T.resolve(T.STATE), T.resolve(T.REFERENCE)
+    msgs = read_bag(bag_dir, [command], require=(command, state, reference))
     out = {}
-    for _, m in msgs[T.COMMAND]:
+    for _, m in msgs[command]:
         names = list(m.name)
         pos = list(m.position)
         try:
@@ -123,10 +124,10 @@ def replay_offline(bag_dir, params: dict) -> dict[int, np.ndarray]:
     from .tools import find_mcap
     cfg = controller_config_from_params({k: v for k, v in params.items()})
     core = ControllerCore(cfg)
-    states = read_bag(bag_dir, [T.STATE])[T.STATE]
+    states = read_bag(bag_dir, [T.resolve(T.STATE)])[T.resolve(T.STATE)]
     raw_paths = []
     with open(find_mcap(bag_dir), "rb") as f:
-        for _schema, channel, message in make_reader(f).iter_messages(topics=[T.REFERENCE], log_time_order=True):
+        for _schema, channel, message in make_reader(f).iter_messages(topics=[T.resolve(T.REFERENCE)], log_time_order=True):
             raw_paths.append((message.log_time, message.data))
     from lpv_mpc_av.ros_conv import decode_path
     paths = [(t, decode_path(raw)) for t, raw in raw_paths]
@@ -183,7 +184,7 @@ def replay_ros(bag_dir, params: dict, *, rate: float, timeout_s: float, domain_i
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
     sub = node.create_subscription(
-        JointState, "/replay" + T.COMMAND,
+        JointState, "/replay/" + T.COMMAND,
         lambda m: got.__setitem__(join_ns(m.header.stamp.sec, m.header.stamp.nanosec),
                                   np.array(m.position[:2], dtype=float)),
         QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))
@@ -191,17 +192,17 @@ def replay_ros(bag_dir, params: dict, *, rate: float, timeout_s: float, domain_i
     try:
         ctl = procs.start("controller", procs.python_module_cmd(
             "lpv_mpc_controller.node", "--ros-args", "--params-file", str(pfile),
-            "-r", f"{T.COMMAND}:=/replay{T.COMMAND}", "-r", f"{T.PREDICTED}:=/replay{T.PREDICTED}",
+            "-r", f"{T.COMMAND}:=/replay/{T.COMMAND}", "-r", f"{T.PREDICTED}:=/replay/{T.PREDICTED}",
             "-r", f"{T.DIAGNOSTICS}:=/replay{T.DIAGNOSTICS}"), env=env, log_dir=log_dir, timeout_s=timeout_s)
         started.append(ctl)
         # wait until the controller subscribes to the state topic
         t_end = time.monotonic() + 30
-        while time.monotonic() < t_end and node.count_publishers("/replay" + T.COMMAND) == 0:
+        while time.monotonic() < t_end and node.count_publishers("/replay/" + T.COMMAND) == 0:
             executor.spin_once(timeout_sec=0.1)
             if ctl.popen.poll() is not None:
                 raise BagError(f"the controller exited with code {ctl.popen.returncode}: see {ctl.log_path}")
         player = procs.start("player", procs.python_module_cmd(
-            "lpv_mpc_av.bag.player_node", str(bag_dir), "--topics", T.STATE, T.REFERENCE, "--clock", "200",
+            "lpv_mpc_av.bag.player_node", str(bag_dir), "--topics", T.resolve(T.STATE), T.resolve(T.REFERENCE), "--clock", "200",
             "--rate", str(rate), "--wait-for-subscribers", "10", "--no-progress", "--qos-depth", "5000"),
             env=env, log_dir=log_dir, timeout_s=timeout_s)
         started.append(player)
