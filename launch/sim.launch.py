@@ -1,54 +1,61 @@
 """Plant, reference and controller of lpv_mpc_av in closed loop (on a ROS 2 install).
 
-    ros2 launch lpv_mpc_av sim.launch.py scenario:=u_shape formulation:=lpv mode:=lockstep
+    ros2 launch lpv_mpc_av sim.launch.py                                   # real time, U-shape, lpv
+    ros2 launch lpv_mpc_av sim.launch.py mode:=lockstep scenario:=parabola formulation:=lti
+    ros2 launch lpv_mpc_av sim.launch.py namespace:=car1 duration:=30.0    # a second vehicle: car2 ...
 
-Parameters come from share/lpv_mpc_av/config/{plant,reference,controller}.yaml; the arguments
-override the scenario, the formulation, the mode and the duration. In lockstep mode the plant
-publishes /clock and every node uses simulated time; the plant exits when the scenario is over,
-which ends the launch. (Without a ROS install, ``lpv-mpc run`` starts the same three nodes.)
+Parameters come from share/lpv_mpc_av/config/{plant,reference,controller}.yaml (``/**`` keys, so
+they apply in any namespace); the arguments override the scenario, the formulation, the mode
+(passed to all three nodes; default realtime) and the duration, and put the nodes in a namespace.
+The run starts when the controller's first command reaches the plant (``vehicle/start`` carries
+t0 to the reference), so start-up order and time do not matter. In lockstep the plant publishes
+the run's clock and the other nodes follow it (they set use_sim_time themselves); with a namespace
+that clock is ``<namespace>/clock`` (or ``clock_topic:=``). The plant exits when the run is over,
+which ends the launch: exit 0 completed, 3 the run failed (diverged or left the model's domain),
+reported in the log. What each node gets is :func:`lpv_mpc_av.launch_spec.sim_nodes` (also used by
+the tests, which cannot run ``ros2 launch`` without a ROS install). Without a ROS install,
+``lpv-mpc run`` starts the same three nodes.
 """
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
+from launch.actions import DeclareLaunchArgument, EmitEvent, LogInfo, OpaqueFunction, RegisterEventHandler
 from launch.conditions import IfCondition
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
-from launch.substitutions import LaunchConfiguration, PythonExpression
+from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-PACKAGE = "lpv_mpc_av"
+from lpv_mpc_av.launch_spec import LAUNCH_ARGUMENTS, PACKAGE, sim_nodes
+
+EXIT_MEANING = {0: "the run completed", 2: "bad configuration (see the plant's log)",
+                3: "the run FAILED: the vehicle diverged or left the model's domain (see the plant's log)"}
+
+
+def _plant_exited(event, _context):
+    code = event.returncode
+    what = EXIT_MEANING.get(code, f"the plant stopped with exit code {code} (see its log)")
+    return [LogInfo(msg=f"plant exited with code {code}: {what}"),
+            EmitEvent(event=Shutdown(reason=f"plant exit {code}: {what}"))]
+
+
+def _launch_setup(context, *_args, **_kwargs):
+    value = lambda name: LaunchConfiguration(name).perform(context)  # noqa: E731
+    config = os.path.join(get_package_share_directory(PACKAGE), "config")
+    nodes = sim_nodes(config, scenario=value("scenario"), formulation=value("formulation"), mode=value("mode"),
+                      duration=value("duration"), namespace=value("namespace"), clock=value("clock_topic"))
+    actions = []
+    for n in nodes:
+        actions.append(Node(package=PACKAGE, executable=n.executable, name=n.name, namespace=n.namespace or None,
+                            output="screen", parameters=n.param_files + [n.params], remappings=n.remappings))
+    plant = actions[-1]
+    done = RegisterEventHandler(OnProcessExit(target_action=plant, on_exit=_plant_exited),
+                                condition=IfCondition(LaunchConfiguration("shutdown_when_done")))
+    return actions + [done]
 
 
 def generate_launch_description():
-    config = os.path.join(get_package_share_directory(PACKAGE), "config")
-    scenario = LaunchConfiguration("scenario")
-    mode = LaunchConfiguration("mode")
-    sim_time = PythonExpression(["'", mode, "' == 'lockstep'"])
-    args = [
-        DeclareLaunchArgument("scenario", default_value="u_shape",
-                              description="ramp | parabola | u_shape | lane_change | a path CSV"),
-        DeclareLaunchArgument("formulation", default_value="lpv",
-                              description="lpv | lpv-thesis | ltv | lti | nmpc"),
-        DeclareLaunchArgument("mode", default_value="lockstep", description="lockstep | realtime"),
-        DeclareLaunchArgument("duration", default_value="0.0",
-                              description="run length [s]; 0 = the scenario's"),
-        DeclareLaunchArgument("shutdown_when_done", default_value="true",
-                              description="end the launch when the plant has finished the scenario"),
-    ]
-    plant = Node(package=PACKAGE, executable="plant", name="plant", output="screen",
-                 parameters=[os.path.join(config, "plant.yaml"),
-                             {"scenario": scenario, "mode": mode,
-                              "duration": LaunchConfiguration("duration")}])
-    reference = Node(package=PACKAGE, executable="reference", name="reference", output="screen",
-                     parameters=[os.path.join(config, "reference.yaml"),
-                                 {"scenario": scenario, "use_sim_time": sim_time}])
-    controller = Node(package=PACKAGE, executable="controller", name="controller", output="screen",
-                      parameters=[os.path.join(config, "controller.yaml"),
-                                  {"formulation": LaunchConfiguration("formulation"), "mode": mode,
-                                   "use_sim_time": sim_time}])
-    done = RegisterEventHandler(
-        OnProcessExit(target_action=plant, on_exit=[EmitEvent(event=Shutdown(reason="scenario finished"))]),
-        condition=IfCondition(LaunchConfiguration("shutdown_when_done")))
-    return LaunchDescription(args + [reference, controller, plant, done])
+    args = [DeclareLaunchArgument(name, default_value=default, description=desc)
+            for name, default, desc in LAUNCH_ARGUMENTS]
+    return LaunchDescription(args + [OpaqueFunction(function=_launch_setup)])

@@ -5,7 +5,9 @@ with the thesis's linear MPC (``lti``), thesis weights and horizon, recording ea
 bag; then writes the offline report of both bags: the metrics table and the thesis's Figure 5.15
 (both paths against the reference) with the rest of the chapter-5 figures. The output directory
 is the demo's own: running it again replaces the previous runs and report (a non-empty directory
-the demo did not write is refused).
+the demo did not write is refused). A run that fails (the linear MPC diverges on the U-shape by
+design: the plant ends it with exit 3) is reported as such and the demo still succeeds; a node
+error or a run short of what was asked makes the demo fail.
 """
 from __future__ import annotations
 
@@ -41,6 +43,7 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     marker.write_text("written by lpv-mpc demo; running the demo again replaces lpv/, lti/ and report/ here\n")
     bags = []
+    outcomes = []
     t0 = time.perf_counter()
     for controller, label in RUNS:
         run_dir = out / controller
@@ -54,12 +57,19 @@ def run(args) -> int:
         except RunError as exc:
             print(f"lpv-mpc demo: error: {exc}", file=sys.stderr)
             return 1
-        if not summary.get("ok"):
-            print(f"lpv-mpc demo: the {label} run failed: {summary.get('error')}", file=sys.stderr)
+        outcome = summary.get("outcome")
+        if outcome not in ("completed", "failed"):
+            # a node error or a run short of what was asked: the comparison would be wrong
+            print(f"lpv-mpc demo: the {label} run did not complete ({outcome}): {summary.get('error')}",
+                  file=sys.stderr)
             return 1
-        note = f" ({summary['aborted']})" if summary.get("aborted") else ""
+        # a failed run (the vehicle diverged or left the model's domain) is a result, not an error:
+        # the thesis's linear MPC loses the U-shape after the turn, and the report shows it
+        note = f"; the run FAILED: {summary.get('failure') or summary.get('aborted')}" if outcome == "failed" else ""
         print(f"[demo]   {summary.get('sim_time_s', 0):.1f} s simulated in {summary['wall_s']:.1f} s{note}", flush=True)
         bags.append(bag)
+        outcomes.append(f"{label}: " + ("completed" if outcome == "completed" else
+                                        f"failed ({summary.get('failure') or summary.get('aborted')})"))
     try:
         runs, reference = report.analyse(bags, scenario=args.scenario, labels=[label for _, label in RUNS])
         md = report.write_report(runs, reference, out / "report")
@@ -69,6 +79,7 @@ def run(args) -> int:
     from lpv_mpc_av.compare import table
     print()
     print(table([(r["label"], r["metrics"]) for r in runs]))
-    print(f"\n[demo] done in {time.perf_counter() - t0:.0f} s: report {md}, figure {md.parent / 'path.png'}, "
+    print(f"\n[demo] runs: {'; '.join(outcomes)}")
+    print(f"[demo] done in {time.perf_counter() - t0:.0f} s: report {md}, figure {md.parent / 'path.png'}, "
           f"bags {', '.join(map(str, bags))}")
     return 0

@@ -23,6 +23,7 @@ import functools
 import collections
 import sys
 import threading
+import struct
 import time
 from collections import Counter
 
@@ -90,6 +91,8 @@ class Recorder:
         self._stop_writer = threading.Event()
         self._clock = node.get_clock()
         self._sim_time = bool(node.get_parameter("use_sim_time").value)
+        self._clock_topic = node.resolve_topic_name("/clock")
+        self._preclock: list = []  # (topic, data) received before the first /clock (sim time)
         self.last_receive = time.monotonic()
         self.write_error: BaseException | None = None
         self._thread = threading.Thread(target=self._write_loop, name="bag-writer", daemon=True)
@@ -216,7 +219,21 @@ class Recorder:
         return time.time_ns()
 
     def _on_message(self, topic, data):
-        self.queue.append((topic, self._stamp_ns(), data))
+        t = self._stamp_ns()
+        if t == 0 and self._sim_time:
+            # no /clock yet (runs start at a wall-clock origin, not at 0): a /clock message carries
+            # its own time; anything else is stamped with the first clock once it is known
+            if topic == self._clock_topic and len(data) >= 12:
+                sec, nsec = struct.unpack_from("<iI", data, 4)
+                t = sec * 1_000_000_000 + nsec
+            if t == 0:
+                self._preclock.append((topic, data))
+                self.received[topic] += 1
+                return
+        if self._preclock:
+            self.queue.extend((tp, t, d) for tp, d in self._preclock)
+            self._preclock.clear()
+        self.queue.append((topic, t, data))
         self.received[topic] += 1
         self.last_receive = time.monotonic()
 
@@ -267,6 +284,8 @@ class Recorder:
         self.discover()  # register channels of publishers seen since the last discovery tick
         for sub in self.subscriptions.values():
             self.node.destroy_subscription(sub)
+        self.queue.extend((tp, 0, d) for tp, d in self._preclock)  # never got a clock
+        self._preclock.clear()
         self.register_leftovers()
         self._stop_writer.set()
         self._thread.join(timeout=60)
