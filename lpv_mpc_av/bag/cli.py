@@ -8,7 +8,7 @@ import argparse
 import sys
 
 from .errors import BagError
-from .topics import DEFAULT_TOPICS, resolve
+from .topics import REQUIRED_TOPICS, resolve
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -21,7 +21,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--expect", nargs="+", default=[], metavar="TOPIC",
                    help="topics that must be present")
     p.add_argument("--contract", action="store_true",
-                   help="expect every topic of the run contract (" + ", ".join(map(resolve, DEFAULT_TOPICS)) + ")")
+                   help="expect every topic of the run contract (" + ", ".join(map(resolve, REQUIRED_TOPICS)) + ")")
     p.add_argument("--no-decode", action="store_true", help="skip deserialising every message")
     p = sub.add_parser("repair", help="rebuild metadata.yaml (and a finished MCAP) from the "
                                       "readable part of the MCAP, e.g. after a SIGKILL")
@@ -41,7 +41,7 @@ def run(args) -> int:
         if args.bag_command == "info":
             print(tools.bag_info(args.bag).format())
         elif args.bag_command == "validate":
-            expect = list(args.expect) + ([resolve(t) for t in DEFAULT_TOPICS] if args.contract else [])
+            expect = list(args.expect) + ([resolve(t) for t in REQUIRED_TOPICS] if args.contract else [])
             print(tools.validate_bag(args.bag, expect_topics=expect,
                                      decode=not args.no_decode).format())
         elif args.bag_command == "repair":

@@ -221,15 +221,16 @@ class Recorder:
     def _on_message(self, topic, data):
         t = self._stamp_ns()
         if t == 0 and self._sim_time:
-            # no /clock yet (runs start at a wall-clock origin, not at 0): a /clock message carries
-            # its own time; anything else is stamped with the first clock once it is known
+            # no /clock yet (runs start at a wall-clock origin, not at 0): a /clock message is
+            # stamped with its own time; anything else with the node clock once it is set
             if topic == self._clock_topic and len(data) >= 12:
                 sec, nsec = struct.unpack_from("<iI", data, 4)
-                t = sec * 1_000_000_000 + nsec
-            if t == 0:
+                self.queue.append((topic, sec * 1_000_000_000 + nsec, data))
+            else:
                 self._preclock.append((topic, data))
-                self.received[topic] += 1
-                return
+            self.received[topic] += 1
+            self.last_receive = time.monotonic()
+            return
         if self._preclock:
             self.queue.extend((tp, t, d) for tp, d in self._preclock)
             self._preclock.clear()

@@ -114,13 +114,16 @@ def main(argv=None) -> int:
         pubs[topic].publish(msg)
         counts[topic] += 1
 
+    def resolved_counts():  # by the names a recorder records (the contract's names are relative)
+        return {node.resolve_topic_name(k): v for k, v in counts.items()}
+
     if T.FULL_PATH in pubs:
         publish(T.FULL_PATH, path_msg(full_path_points(), 0))
     # Wait until every (volatile) topic has a subscriber, e.g. the recorder: what is published
     # before a subscription matched is not delivered to it.
     t_wait = time.monotonic() + args.wait_subscribers
     volatile = [pub for name, pub in pubs.items() if name != T.FULL_PATH
-                and (args.wait_topics is None or name in args.wait_topics)]
+                and (args.wait_topics is None or node.resolve_topic_name(name) in args.wait_topics)]
     while (any(pub.get_subscription_count() == 0 for pub in volatile)
            and time.monotonic() < t_wait):
         time.sleep(0.02)
@@ -172,7 +175,7 @@ def main(argv=None) -> int:
     print(json.dumps({"finished": True, "publish_s": wall}), flush=True)
     for pub in pubs.values():
         pub.wait_for_all_acked(Duration(seconds=5))
-    print(json.dumps({"published": counts, "wall_s": wall, "steps": steps}), flush=True)
+    print(json.dumps({"published": resolved_counts(), "wall_s": wall, "steps": steps}), flush=True)
     if args.linger > 0:
         time.sleep(args.linger)
     node.destroy_node()

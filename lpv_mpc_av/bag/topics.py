@@ -33,7 +33,11 @@ TOPIC_TYPES: dict[str, str] = {
 # Published transient local (latched): a late subscriber still gets the last message.
 LATCHED: frozenset[str] = frozenset({FULL_PATH, START})
 
-DEFAULT_TOPICS: list[str] = list(TOPIC_TYPES)
+DEFAULT_TOPICS: list[str] = list(TOPIC_TYPES)   # what a run records
+
+# What every run bag must hold (``lpv-mpc bag validate --contract``): vehicle/start and
+# controller/debug are recorded when published, but bags of older runs have neither.
+REQUIRED_TOPICS: list[str] = [t for t in DEFAULT_TOPICS if t not in (START, DEBUG)]
 
 # Never recorded by ``--all`` (ROS infrastructure, not run data).
 ALL_EXCLUDED: frozenset[str] = frozenset({"/rosout", "/parameter_events"})
