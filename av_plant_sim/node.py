@@ -96,6 +96,12 @@ def specs() -> list[Spec]:
              "(0 = never), as lpv_mpc_av.sim.simulate does", 0.0, 1e9, True),
         Spec("resend_period", 0.5, "lockstep: re-send the state after this many wall seconds without a "
              "command", 0.01, 60.0),
+        Spec("start_subscribers", 1, "realtime: vehicle/start subscribers (the reference node) to wait for "
+             "before the first command starts the run, so the reference follows t0 at once; 0 = do not wait "
+             "(a reference source of your own that does not use vehicle/start)", 0, 100, True),
+        Spec("start_settle", 1.0, "realtime: wall seconds the vehicle/start subscribers must have been matched "
+             "before the first command starts the run (DDS discovery is not symmetric: the reference may "
+             "learn of the plant later than the plant of it)", 0.0, 60.0, True),
         Spec("min_subscribers", 1, "lockstep: vehicle/state subscribers to wait for before sending the "
              "first state", 0, 100, True),
         Spec("start_delay", 0.0, "lockstep: wall seconds to wait once the subscribers are there", 0.0, 600.0,
@@ -248,6 +254,10 @@ class PlantNode(Node):
                                   "command's arrival (leave it 0)")
             self.t_state_ns = None
             self.next_check_ns = None
+            self.start_subscribers = v["start_subscribers"]
+            self.start_settle = v["start_settle"]
+            self.start_ready_since = None  # wall time since the vehicle/start subscribers are matched
+            self.start_acked = None        # wall seconds from the start until every subscriber acknowledged it
             self.create_timer(1.0 / v["integration_rate"], self.integrate)
             self.create_timer(1.0 / v["publish_rate"], self.publish_realtime)
             self.get_logger().info(
@@ -359,6 +369,12 @@ class PlantNode(Node):
         if self.exit_code is not None:
             return
         if self.mode == "realtime":
+            if not self.started and not self.start_ready():
+                self.log_waiting(f"a command arrived, but {self.resolve_topic_name(START)} has "
+                                 f"{self.start_pub.get_subscription_count()} of {self.start_subscribers} subscribers "
+                                 f"(matched for {self.start_settle:g} s): the reference node would not learn t0 "
+                                 "(start_subscribers:=0 if your reference does not use vehicle/start)")
+                return  # held: discovery is still going on
             self.u_hold = (float(u[0]), float(u[1]))
             if not self.started:
                 t0 = self.get_clock().now().nanoseconds
@@ -432,11 +448,35 @@ class PlantNode(Node):
             self.exit_code = EXIT_OK
 
     def info(self, wall: float) -> dict:
-        return {"mode": self.mode, "origin_ns": self.origin_ns, "duration_s": self.duration,
+        extra = {"start_acked_s": self.start_acked} if self.mode == "realtime" else {}
+        return {**extra, "mode": self.mode, "origin_ns": self.origin_ns, "duration_s": self.duration,
                 "loop_wall_s": wall, "hold_wall_s": (self.t_wall0 or time.monotonic()) - self.t_up,
                 "resends": self.resends, "bad_commands": self.bad_commands}
 
     # -------------------------------------------------------------- realtime
+    def start_ready(self) -> bool:
+        """realtime: vehicle/start has its subscribers, matched for start_settle seconds."""
+        if self.start_pub.get_subscription_count() < self.start_subscribers:
+            self.start_ready_since = None
+            return False
+        now = time.monotonic()
+        if self.start_ready_since is None:
+            self.start_ready_since = now
+        return now - self.start_ready_since >= self.start_settle
+
+    def check_start_acked(self) -> None:
+        if self.start_acked is not None or not self.start_subscribers:
+            return
+        since = time.monotonic() - self.t_wall0
+        if self.start_pub.wait_for_all_acked(Duration(seconds=0)):
+            self.start_acked = since
+            if since > 0.2:
+                self.get_logger().warning(f"{self.resolve_topic_name(START)} was acknowledged {since:.2f} s after t0: "
+                                          "until then the reference's windows started at their own time")
+        elif since > 1.0 and not getattr(self, "_ack_warned", False):
+            self._ack_warned = True
+            self.get_logger().warning(f"{self.resolve_topic_name(START)} not acknowledged {since:.1f} s after t0")
+
     def integrate(self):
         if self.exit_code is not None or not self.started or self.aborted:
             return
@@ -471,6 +511,7 @@ class PlantNode(Node):
                              f"{self.state_pub.get_subscription_count()} {self.resolve_topic_name(C.STATE)} "
                              "subscribers)")
             return
+        self.check_start_acked()
         t = self.t_state_ns
         if self.rows and self.rows[-1][0] == t:
             return

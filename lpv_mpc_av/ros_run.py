@@ -55,6 +55,7 @@ EXIT_FOR_OUTCOME = {"completed": EXIT_OK, "failed": EXIT_RUN_FAILED, "incomplete
 START_LINE = "started: t0 = "   # the plant's log line when it fixes the origin
 DEFAULT_START_TIMEOUT_S = 300.0  # start-up: processes, DDS discovery, a first numba compile on a loaded machine
 REALTIME_MIN_STEP_FRACTION = 0.9  # realtime: fewer controller steps than this share of duration/ts is reported
+REALTIME_START_ACK_S = 0.5  # realtime: vehicle/start acknowledged by the reference later than this is reported
 
 
 class RunError(RuntimeError):
@@ -324,6 +325,8 @@ def _add_trajectory(result: dict, traj: pathlib.Path, reference, cfg, sim: bool)
     result["steps"] = max(0, len(t_ns) - 1)
     if "hold_wall_s" in info:
         result["hold_wall_s"] = float(info["hold_wall_s"])
+    if "start_acked_s" in info:  # realtime: when the reference had acknowledged vehicle/start
+        result["start_acked_s"] = None if info["start_acked_s"] == "None" else float(info["start_acked_s"])
     if len(t_ns) > 1:
         t = (t_ns - origin) / NS_PER_S
         qp_fail = result.get("controller_summary", {}).get("qp_failures", 0)
@@ -379,6 +382,12 @@ def _judge(result: dict, duration: float, ts: float, sim: bool) -> None:
                     issues.append(f"the controller answered {c.get('steps', 0)} of the run's {want:.0f} periods")
             elif not sim and c is None:
                 issues.append("the controller wrote no summary")
+            if not sim and "start_acked_s" in result:
+                late = result["start_acked_s"]
+                if late is None or late > REALTIME_START_ACK_S:
+                    issues.append("the reference learned the run's start " + (
+                        "never" if late is None else f"{late:.2f} s late") + ": until then its windows were "
+                        "anchored at their own time")
             if issues:
                 result["outcome"] = "incomplete"
                 result["error"] = "; ".join(issues)

@@ -139,3 +139,11 @@ def test_a_short_run_is_incomplete_and_says_what_is_missing():
 def test_a_failed_run_is_reported_as_failed():
     r = judged("failed", achieved_duration_s=14.05, steps=281, failure="diverged: more than 100.0 m")
     assert not r["ok"] and r["outcome"] == "failed" and r["error"] == "the run failed: diverged: more than 100.0 m"
+
+
+def test_a_realtime_run_whose_reference_learned_the_start_late_says_so():
+    base = dict(sim=False, achieved_duration_s=10.0, steps=1000, controller_summary={"steps": 200})
+    assert judged(**base, start_acked_s=0.01)["ok"]
+    r = judged(**base, start_acked_s=1.3)
+    assert r["outcome"] == "incomplete" and "the reference learned the run's start 1.30 s late" in r["error"]
+    assert "never" in judged(**base, start_acked_s=None)["error"]

@@ -244,10 +244,10 @@ def test_the_launch_file_arguments_run_the_duration_from_the_shared_start(tmp_pa
             stamps = sorted({s for s, _ in states})
             assert stamps == [t0 + k * 50_000_000 for k in range(int(duration / 0.05) + 1)]
             assert min(clocks) == t0 and max(clocks) == t0 + int(duration * NS_PER_S)
-            assert sorted({c[0] for c in commands}) == stamps[:-1]  # one command per state
+            assert sorted({c[0] for c in commands}) == stamps  # one command per state (the last one too)
         else:
             assert not clocks  # no /clock in real time
-        assert "run over at t = 4.000 s" in plant.log_text()
+        assert "run over at t = 4.0" in plant.log_text() and "of 4 s" in plant.log_text()
     finally:
         watch.close()
         if started:
