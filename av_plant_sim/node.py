@@ -100,8 +100,8 @@ def specs() -> list[Spec]:
              "before the first command starts the run, so the reference follows t0 at once; 0 = do not wait "
              "(a reference source of your own that does not use vehicle/start)", 0, 100, True),
         Spec("start_settle", 1.0, "realtime: wall seconds the vehicle/start subscribers must have been matched "
-             "before the first command starts the run (DDS discovery is not symmetric: the reference may "
-             "learn of the plant later than the plant of it)", 0.0, 60.0, True),
+             "before the plant publishes the held state (and so gets its first command): DDS discovery is not "
+             "symmetric, the reference may learn of the plant later than the plant of it", 0.0, 60.0, True),
         Spec("min_subscribers", 1, "lockstep: vehicle/state subscribers to wait for before sending the "
              "first state", 0, 100, True),
         Spec("start_delay", 0.0, "lockstep: wall seconds to wait once the subscribers are there", 0.0, 600.0,
@@ -456,6 +456,8 @@ class PlantNode(Node):
     # -------------------------------------------------------------- realtime
     def start_ready(self) -> bool:
         """realtime: vehicle/start has its subscribers, matched for start_settle seconds."""
+        if not self.start_subscribers:
+            return True
         if self.start_pub.get_subscription_count() < self.start_subscribers:
             self.start_ready_since = None
             return False
@@ -503,6 +505,12 @@ class PlantNode(Node):
         if self.exit_code is not None:
             return
         if not self.started:  # holding: the initial state, stamped now
+            if not self.start_ready():
+                # no state yet, so no controller winds up against a vehicle that does not move
+                self.log_waiting(f"waiting for {self.resolve_topic_name(START)} to have {self.start_subscribers} "
+                                 f"subscriber(s) for {self.start_settle:g} s (the reference node; "
+                                 f"{self.start_pub.get_subscription_count()} now) before publishing the state")
+                return
             t = self.get_clock().now().nanoseconds
             self.state_pub.publish(C.state_msg(t, self.plant.x, self.frame_id, self.child_frame_id,
                                                self.state_buf))
