@@ -314,3 +314,19 @@ def test_a_diverging_run_exits_3_and_lpv_mpc_run_reports_it(tmp_path):
     assert summary["failure"] == offline.aborted  # the same words as the offline loop
     plant_log = (out / "logs" / "plant.log").read_text()
     assert "run FAILED" in plant_log and "diverged" in plant_log and "(exit 3)" in plant_log
+
+
+def test_a_realtime_run_with_a_bag_holds_every_state_from_the_shared_start(tmp_path):
+    """Item 15 of the hardening issue: a 20 s real-time bag held 13.9 s and the run said ok. Now
+    the run starts when the nodes are up, and lpv-mpc run checks the bag against the plant's own
+    record of the run (it would be incomplete, exit 1, if a state were missing)."""
+    dom = domain(6)
+    r = run_closed_loop("ramp", P.thesis_preset("ramp", "lpv"), "realtime", 5.0, tmp_path, bag_dir=tmp_path / "bag",
+                        domain_id=dom, start_timeout_s=START_TIMEOUT)
+    assert r["outcome"] == "completed", r["error"]
+    assert r["achieved_duration_s"] == pytest.approx(5.0, abs=0.05) and r["duration_s"] == 5.0
+    assert r["bag_states"] == r["steps"] + 1 and not r["issues"]  # every state of the run is in the bag
+    assert r["start_delay_s"] > 0 and r["start_acked_s"] is not None
+    from lpv_mpc_av.bag.reader import read_bag
+    starts = read_bag(tmp_path / "bag", [T.resolve(T.START)])[T.resolve(T.START)]
+    assert [m.stamp.sec * NS_PER_S + m.stamp.nanosec for _t, m in starts] == [r["origin_ns"]]
