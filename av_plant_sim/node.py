@@ -12,8 +12,10 @@ DDS discovery) loses no step of the scenario. While it waits it says so in its l
 Two modes (parameter ``mode``):
 
 - ``realtime`` (default): the node clock. Before the first command the held initial state is
-  published at ``publish_rate``, stamped with the current time; t0 is the first command's
-  arrival. Then it integrates at ``integration_rate`` with the latest command held, publishes at
+  published at ``publish_rate``, stamped with the current time, once ``vehicle/start`` has had
+  ``start_subscribers`` subscribers (the reference node) for ``start_settle`` seconds (DDS
+  discovery is not symmetric: so the reference hears t0 at once, and no controller answers a held
+  vehicle for long); t0 is the first command's arrival. Then it integrates at ``integration_rate`` with the latest command held, publishes at
   ``publish_rate`` and ends after ``duration`` seconds.
 - ``lockstep``: the plant owns simulated time (``/clock``). t0 is ``start_time_ns`` (default: the
   wall clock at the plant's start, rounded to a whole second). It publishes /clock and the state
@@ -97,8 +99,9 @@ def specs() -> list[Spec]:
         Spec("resend_period", 0.5, "lockstep: re-send the state after this many wall seconds without a "
              "command", 0.01, 60.0),
         Spec("start_subscribers", 1, "realtime: vehicle/start subscribers (the reference node) to wait for "
-             "before the first command starts the run, so the reference follows t0 at once; 0 = do not wait "
-             "(a reference source of your own that does not use vehicle/start)", 0, 100, True),
+             "before publishing the held state (so before the first command), so the reference follows t0 at "
+             "once; 0 = do not wait (a reference source of your own that does not use vehicle/start)", 0, 100,
+             True),
         Spec("start_settle", 1.0, "realtime: wall seconds the vehicle/start subscribers must have been matched "
              "before the plant publishes the held state (and so gets its first command): DDS discovery is not "
              "symmetric, the reference may learn of the plant later than the plant of it", 0.0, 60.0, True),
