@@ -29,6 +29,7 @@ import datetime
 import functools
 import gc
 import sys
+import struct
 import threading
 import time
 from collections import Counter
@@ -140,6 +141,8 @@ class RecorderNode(Node):
         self._stop_writer = threading.Event()
         self._clock = node.get_clock()
         self._sim_time = bool(node.get_parameter("use_sim_time").value)
+        self._clock_topic = self.resolve("/clock")
+        self._preclock: list = []  # (topic, data, publish time) received before the first /clock
         self.last_receive = time.monotonic()
         self.write_error: BaseException | None = None
         self._thread = threading.Thread(target=self._write_loop, name="bag-writer", daemon=True)
@@ -289,8 +292,23 @@ class RecorderNode(Node):
             return self._clock.now().nanoseconds
         return time.time_ns()
 
+    def _enqueue(self, topic, t, data, pub):
+        if t == 0 and self._sim_time:
+            # no /clock yet (lock-step runs start at a wall-clock origin, not at 0): a /clock
+            # message is stamped with its own time; anything else with the node clock once it is set
+            if topic == self._clock_topic and len(data) >= 12:
+                sec, nsec = struct.unpack_from("<iI", data, 4)
+                t = sec * 1_000_000_000 + nsec
+            else:
+                self._preclock.append((topic, data, pub))
+                return
+        if self._preclock:
+            self.queue.extend((tp, t, d, p) for tp, d, p in self._preclock)
+            self._preclock.clear()
+        self.queue.append((topic, t, data, pub))
+
     def _on_message(self, topic, data):
-        self.queue.append((topic, self._stamp_ns(), data, 0))
+        self._enqueue(topic, self._stamp_ns(), data, 0)
         self.received[topic] += 1
         self.last_receive = time.monotonic()
 
@@ -301,7 +319,7 @@ class RecorderNode(Node):
             t = self._clock.now().nanoseconds
         else:
             t = info.get("received_timestamp") or time.time_ns()
-        self.queue.append((topic, t, data, info.get("source_timestamp") or 0))
+        self._enqueue(topic, t, data, info.get("source_timestamp") or 0)
         self.received[topic] += 1
         self.last_receive = time.monotonic()
 
@@ -353,6 +371,8 @@ class RecorderNode(Node):
         for sub in self.subs.values():
             self.node.destroy_subscription(sub)
         self.register_leftovers()
+        self.queue.extend((tp, 0, d, p) for tp, d, p in self._preclock)  # never got a clock
+        self._preclock.clear()
         self._stop_writer.set()
         self._thread.join(timeout=60)
         return self.writer.close()
