@@ -161,7 +161,7 @@ def declare(node, specs: list[Spec]) -> dict:
         except InvalidParameterValueException as exc:
             raise ConfigError(f"parameter {spec.name}: {_reason(exc)}") from None
         except InvalidParameterTypeException as exc:
-            if spec.kind not in (DOUBLE, DOUBLE_ARRAY):
+            if spec.kind not in (DOUBLE, DOUBLE_ARRAY, STRING):
                 raise ConfigError(f"parameter {spec.name}: {exc}") from None
             p = _declare_coerced(node, spec)
         v = p.value

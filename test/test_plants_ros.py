@@ -7,6 +7,8 @@ import sys
 import numpy as np
 import pytest
 
+import domains
+
 pytest.importorskip("rclpy")
 
 from av_plant_sim.node import read_trajectory  # noqa: E402
@@ -17,8 +19,9 @@ from reference_publisher.references import make_reference  # noqa: E402
 
 
 def domain(offset: int) -> int:
-    """A test-local ROS domain in 101..200 (the session's is 1..100; never 42)."""
-    return 101 + (os.getpid() + 37 * offset + 23) % 100
+    """A test-local ROS domain from the suite's block (test/domains.py: offsets 30-39, shared by
+    the files that run one after another)."""
+    return domains.domain(30 + offset % 10)
 
 
 def test_plant_node_with_commonroad_st_equals_simulate(tmp_path):

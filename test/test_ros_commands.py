@@ -16,6 +16,8 @@ import time
 
 import numpy as np
 import pytest
+
+import domains
 import yaml
 
 rclpy = pytest.importorskip("rclpy")
@@ -42,8 +44,9 @@ BUILD_HINT = "build it with: python -m lpv_mpc_av.tools.build_interfaces <venv> 
 
 
 def domain(offset: int) -> int:
-    """A test-local ROS domain in 101..200 (the session's is 1..100; never 42)."""
-    return 101 + (os.getpid() + 37 * offset + 23) % 100
+    """A test-local ROS domain from the suite's block (test/domains.py: offsets 30-39, shared by
+    the files that run one after another)."""
+    return domains.domain(30 + offset % 10)
 
 
 def wait_for(pred, timeout=5.0, period=0.02):

@@ -18,6 +18,8 @@ import time
 import numpy as np
 import pytest
 
+import domains
+
 rclpy = pytest.importorskip("rclpy")
 from ros_support import SpinningNode  # noqa: E402
 
@@ -32,8 +34,9 @@ from reference_publisher.references import make_reference  # noqa: E402
 
 
 def domain(offset: int) -> int:
-    """A test-local ROS domain in 101..200 (the session's is 1..100; never 42)."""
-    return 101 + (os.getpid() + 37 * offset + 23) % 100
+    """A test-local ROS domain from the suite's block (test/domains.py: offsets 30-39, shared by
+    the files that run one after another)."""
+    return domains.domain(30 + offset % 10)
 
 
 class PathPublisher(SpinningNode):

@@ -25,6 +25,8 @@ import time
 import numpy as np
 import pytest
 
+import domains
+
 rclpy = pytest.importorskip("rclpy")
 from ros_support import SpinningNode  # noqa: E402
 
@@ -43,8 +45,9 @@ START_TIMEOUT = 240.0  # a first numba compile on a loaded machine
 
 
 def domain(offset: int) -> int:
-    """A test-local ROS domain in 101..200 (the session's is 1..100; never 42)."""
-    return 101 + (os.getpid() + 53 * offset + 29) % 100
+    """A test-local ROS domain from the suite's block (test/domains.py: offsets 30-39, shared by
+    the files that run one after another)."""
+    return domains.domain(30 + offset % 10)
 
 
 def wait_for(pred, timeout, period=0.05):
