@@ -54,7 +54,7 @@ setup(
     extras_require={
         "ros": ROS_WHEELS,
         "dask": ["dask[distributed]>=2024.1"],
-        "test": ["pytest>=8", "pytest-timeout>=2.3"],
+        "test": ["pytest>=8", "pytest-timeout>=2.3", "hypothesis>=6.90"],
     },
     zip_safe=True,
     maintainer="lpv_mpc_av maintainers",

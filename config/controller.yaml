@@ -19,12 +19,18 @@ controller:
     vx_min: 1.0
     vx_max: 30.0
     vy_ratio: 0.1
+    # state domain: a measured state outside it is refused (ERROR, safe command) before the MPC
+    domain_vx_max: 60.0               # |Vx| [m/s] (also the largest speed a reference may ask)
+    domain_vy_max: 20.0               # |Vy| [m/s]
+    domain_yaw_rate_max: 5.0          # |yaw rate| [rad/s]
+    domain_position_max: 1.0e+07      # |X|, |Y| of states and path poses [m]
     # soft-constraint slack penalties and solver
     slack_weight: 100000.0
     osqp_scaling: 0
     eps_abs: 1.0e-05
     eps_rel: 1.0e-05
     max_iter: 4000
+    time_budget: 0.5           # per-step time budget, fraction of ts (OSQP time_limit; 0: none)
     osqp_check_termination: 8  # OSQP's default is 25; 8 measured fastest overall (bench/osqp_termination.py)
     nmpc_tol: 1.0e-04
     nmpc_max_iter: 10

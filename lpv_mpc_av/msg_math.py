@@ -22,8 +22,28 @@ def yaw_to_quat(yaw: float) -> tuple[float, float]:
     return math.sin(half), math.cos(half)
 
 
+# A quaternion whose norm is within this of 1 is normalised before its yaw is read; beyond it
+# (a zero, a non-finite or a badly scaled quaternion) it carries no orientation: yaw is NaN,
+# which the controller refuses (ERROR). A scaled quaternion read as if it were a unit one gives
+# a wrong yaw (norm 1.2 turns 90 deg into 134 deg), so it is never read unnormalised.
+QUAT_NORM_TOL = 0.01
+
+
+def quat_norm_error(qx: float, qy: float, qz: float, qw: float) -> float:
+    """|norm - 1| of a quaternion (inf when not finite)."""
+    n2 = qx * qx + qy * qy + qz * qz + qw * qw
+    return abs(math.sqrt(n2) - 1.0) if math.isfinite(n2) else math.inf
+
+
 def quat_to_yaw(qx: float, qy: float, qz: float, qw: float) -> float:
-    """Yaw (rad, in (-pi, pi]) of a quaternion, ZYX convention."""
+    """Yaw (rad, in (-pi, pi]) of a quaternion, ZYX convention. Normalised first when its norm
+    is off 1 by more than rounding; NaN when off by more than :data:`QUAT_NORM_TOL` (or not finite)."""
+    n2 = qx * qx + qy * qy + qz * qz + qw * qw
+    if not abs(n2 - 1.0) <= 1e-12:  # also catches NaN; unit quaternions are read unchanged
+        if not math.isfinite(n2) or abs(math.sqrt(n2) - 1.0) > QUAT_NORM_TOL:
+            return math.nan
+        k = 1.0 / math.sqrt(n2)
+        qx, qy, qz, qw = qx * k, qy * k, qz * k, qw * k
     return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
 

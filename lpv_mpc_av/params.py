@@ -85,6 +85,13 @@ CONSTRAINT_RANGES = {
     "vx_min": (0.1, 100.0, "minimum longitudinal speed Vx [m/s]"),
     "vx_max": (0.2, 200.0, "maximum longitudinal speed Vx [m/s]"),
     "vy_ratio": (0.0, 1.0, "lateral speed bound |Vy| <= vy_ratio * Vx [-]"),
+    # the state domain: a measured state (or a reference) outside it is refused (ERROR, safe
+    # command) before it reaches the MPC; these are plausibility bounds, not control limits
+    "domain_vx_max": (0.2, 1000.0, "largest |Vx| accepted in a measured state or asked by a reference [m/s]"),
+    "domain_vy_max": (0.01, 1000.0, "largest |Vy| accepted in a measured state [m/s]"),
+    "domain_yaw_rate_max": (0.01, 100.0, "largest |yaw rate| accepted in a measured state or asked by a "
+                            "reference [rad/s]"),
+    "domain_position_max": (1.0, 1e9, "largest |X|, |Y| accepted in a measured state or a path pose [m]"),
 }
 
 
@@ -99,11 +106,17 @@ class Constraints:
     vx_min: float = 1.0
     vx_max: float = 30.0
     vy_ratio: float = 0.1
+    domain_vx_max: float = 60.0
+    domain_vy_max: float = 20.0
+    domain_yaw_rate_max: float = 5.0
+    domain_position_max: float = 1e7
 
     def __post_init__(self):
         _check_ranges(self, CONSTRAINT_RANGES)
         if self.vx_min >= self.vx_max:
             raise ParameterError(f"vx_min ({self.vx_min}) must be below vx_max ({self.vx_max})")
+        if self.domain_vx_max <= self.vx_min:
+            raise ParameterError(f"domain_vx_max ({self.domain_vx_max}) must be above vx_min ({self.vx_min})")
 
 
 Q_NAMES = ("Vx", "Vy", "psi", "psidot", "X", "Y")
@@ -166,6 +179,8 @@ MPC_RANGES = {
     "nmpc_tol": (1e-12, 1.0, "NMPC convergence tolerance on the input plan [rad, m/s^2]"),
     "nmpc_max_iter": (1, 100, "NMPC re-linearisation cap per step"),
     "terminal_weight": (0.0, 1e4, "multiplier of Q on the last predicted state"),
+    "time_budget": (0.0, 100.0, "per-step time budget as a fraction of Ts, enforced inside OSQP (its "
+                    "time_limit; 0: none); on expiry the best iterate is used"),
 }
 
 
@@ -184,6 +199,7 @@ class MPCSettings:
     nmpc_tol: float = 1e-4
     nmpc_max_iter: int = 10
     terminal_weight: float = 1.0
+    time_budget: float = 0.5
 
     def __post_init__(self):
         _check_ranges(self, MPC_RANGES)

@@ -28,13 +28,13 @@ from sensor_msgs.msg import JointState
 
 from lpv_mpc_av.bag.topics import (ACCEL_NAME, CLOCK, COMMAND, DIAGNOSTICS, FULL_PATH, PREDICTED, REFERENCE,
                                    STATE, STEERING_NAME)
-from lpv_mpc_av.msg_math import join_ns, quat_to_yaw, split_ns, yaw_to_quat
+from lpv_mpc_av.msg_math import QUAT_NORM_TOL, join_ns, quat_norm_error, quat_to_yaw, split_ns, yaw_to_quat
 from reference_publisher.sampling import Waypoints
 
 __all__ = ["STATE", "COMMAND", "REFERENCE", "FULL_PATH", "PREDICTED", "DIAGNOSTICS", "CLOCK",
            "COMMAND_NAMES", "MAP_FRAME", "BASE_FRAME", "ConversionError",
            "stamp_ns", "set_stamp", "clock_msg", "state_msg", "state_from_msg", "command_msg",
-           "command_from_msg", "encode_path", "decode_path", "waypoints_from_path", "path_msg",
+           "command_from_msg", "encode_path", "decode_path", "decode_state", "waypoints_from_path", "path_msg",
            "diagnostic_array", "diagnostic_values"]
 
 COMMAND_NAMES = (STEERING_NAME, ACCEL_NAME)
@@ -91,7 +91,9 @@ def state_msg(t_ns: int, x, frame_id: str = MAP_FRAME, child_frame_id: str = BAS
 def state_from_msg(m: Odometry) -> tuple[int, np.ndarray]:
     """(stamp ns, [Vx, Vy, psi, psidot, X, Y]) as the controller reads it (yaw from the quaternion).
 
-    Non-finite fields are passed through: the controller core decides what to do with them."""
+    Non-finite fields are passed through: the controller core decides what to do with them. An
+    orientation that is not a unit quaternion within ``msg_math.QUAT_NORM_TOL`` reads as
+    psi = NaN (refused by the core, ERROR); one within it is normalised first."""
     p = m.pose.pose
     q = p.orientation
     tw = m.twist.twist
@@ -161,45 +163,98 @@ def encode_path(t_ns, x, y, yaw, frame_id: str = MAP_FRAME, header_ns: int | Non
     return bytes(out)
 
 
+# plain CDR encapsulations (XCDR1): 0x0000 big endian, 0x0001 little endian
+_CDR_BE = b"\x00\x00\x00\x00"
+_ENDIAN = {_CDR_LE[:2]: "<", _CDR_BE[:2]: ">"}
+_CODEC = {e: (struct.Struct(e + "iI"), struct.Struct(e + "I"), struct.Struct(e + "7d")) for e in "<>"}
+# the smallest serialized PoseStamped: stamp 8, frame_id length 4 + its NUL 1, pose 7 doubles
+# (alignment padding only adds): a sequence count is checked against this before allocating
+_MIN_POSE_BYTES = 8 + 4 + 1 + 56
+
+
+def _pose_problem(i: int, qx: float, qy: float, qz: float, qw: float) -> str:
+    err = quat_norm_error(qx, qy, qz, qw)
+    return (f"pose {i}: orientation ({qx:.3g}, {qy:.3g}, {qz:.3g}, {qw:.3g}) is not a unit quaternion "
+            f"(|norm - 1| = {err:.3g} > {QUAT_NORM_TOL:g})")
+
+
 def decode_path(buf: bytes) -> Waypoints:
-    """sampling.Waypoints of a serialized nav_msgs/Path (raw subscription). No validation here:
-    :meth:`Waypoints.validate` (called by the controller core) decides."""
+    """sampling.Waypoints of a serialized nav_msgs/Path (raw subscription), plain CDR in either
+    byte order. Every length (string lengths, the pose count) is checked against the bytes
+    present before anything is allocated: a truncated, oversized or otherwise malformed buffer
+    raises :class:`ConversionError`, never another exception. Pose values are not judged here
+    (:meth:`Waypoints.validate`, called by the controller core, decides), except that a pose
+    whose quaternion is not a unit one within ``QUAT_NORM_TOL`` gets a NaN yaw and names the
+    problem in ``Waypoints.problem`` (the core refuses such a path with an ERROR)."""
     buf = bytes(buf)
-    if buf[:2] != _CDR_LE[:2]:
-        from rclpy.serialization import deserialize_message
-        return waypoints_from_path(deserialize_message(buf, Path))
+    size = len(buf)
+    if size < 4:
+        raise ConversionError(f"malformed nav_msgs/Path: {size} bytes, shorter than the CDR header")
+    endian = _ENDIAN.get(buf[:2])
+    if endian is None:
+        raise ConversionError(f"nav_msgs/Path: unsupported CDR encapsulation 0x{buf[:2].hex()} "
+                              "(plain CDR, 0x0000 or 0x0001, expected)")
+    stamp_s, u32, pose_s = _CODEC[endian]
+
+    def string_end(off: int, what: str) -> int:
+        if off + 4 > size:
+            raise ConversionError(f"malformed nav_msgs/Path: {what} length runs past the end ({size} bytes)")
+        (slen,) = u32.unpack_from(buf, off)
+        if slen > size - off - 4:
+            raise ConversionError(f"malformed nav_msgs/Path: {what} claims {slen} bytes, "
+                                  f"{size - off - 4} left")
+        return off + 4 + slen
+
     try:
-        off = 4 + 8
-        (slen,) = _U32.unpack_from(buf, off)
-        off += 4 + slen
+        off = string_end(4 + 8, "header frame_id")
         off += -(off - 4) % 4
-        (n,) = _U32.unpack_from(buf, off)
+        if off + 4 > size:
+            raise ConversionError(f"malformed nav_msgs/Path: no pose count ({size} bytes)")
+        (n,) = u32.unpack_from(buf, off)
         off += 4
+        if n > (size - off) // _MIN_POSE_BYTES:
+            raise ConversionError(f"malformed nav_msgs/Path: claims {n} poses, the {size - off} bytes "
+                                  f"left hold at most {(size - off) // _MIN_POSE_BYTES}")
         t = np.empty(n, dtype=np.int64)
         x, y, yaw = np.empty(n), np.empty(n), np.empty(n)
+        problem = ""
         for i in range(n):
             off += -(off - 4) % 4
-            sec, nsec = _STAMP.unpack_from(buf, off)
-            (slen,) = _U32.unpack_from(buf, off + 8)
-            off += 12 + slen
+            sec, nsec = stamp_s.unpack_from(buf, off)
+            off = string_end(off + 8, f"pose {i} frame_id")
             off += -(off - 4) % 8
-            px, py, _pz, qx, qy, qz, qw = _POSE.unpack_from(buf, off)
+            px, py, _pz, qx, qy, qz, qw = pose_s.unpack_from(buf, off)
             off += 56
             t[i] = sec * 1_000_000_000 + nsec
             x[i], y[i] = px, py
             yaw[i] = quat_to_yaw(qx, qy, qz, qw)
+            if yaw[i] != yaw[i] and not problem:
+                problem = _pose_problem(i, qx, qy, qz, qw)
     except struct.error as exc:
         raise ConversionError(f"malformed nav_msgs/Path: {exc}") from None
-    return Waypoints(t_ns=t, x=x, y=y, yaw=yaw)
+    return Waypoints(t_ns=t, x=x, y=y, yaw=yaw, problem=problem)
+
+
+def decode_state(buf: bytes) -> tuple[int, np.ndarray]:
+    """(stamp ns, state) of a serialized nav_msgs/Odometry (rclpy's deserializer, which checks
+    every length against the buffer); ConversionError when the bytes are not an Odometry."""
+    from rclpy.serialization import deserialize_message
+    try:
+        m = deserialize_message(bytes(buf), Odometry)
+    except Exception as exc:  # rclpy raises RuntimeError / rclpy errors / MemoryError on bad bytes
+        raise ConversionError(f"malformed nav_msgs/Odometry: {type(exc).__name__}: {exc}") from None
+    return state_from_msg(m)
 
 
 def waypoints_from_path(m: Path) -> Waypoints:
-    """sampling.Waypoints of a nav_msgs/Path message object (stamps int64 ns, yaw from each quaternion)."""
+    """sampling.Waypoints of a nav_msgs/Path message object (stamps int64 ns, yaw from each
+    quaternion, checked as in :func:`decode_path`)."""
     n = len(m.poses)
     t = np.empty(n, dtype=np.int64)
     x = np.empty(n)
     y = np.empty(n)
     yaw = np.empty(n)
+    problem = ""
     for i, ps in enumerate(m.poses):
         st = ps.header.stamp
         t[i] = st.sec * 1_000_000_000 + st.nanosec
@@ -208,7 +263,9 @@ def waypoints_from_path(m: Path) -> Waypoints:
         y[i] = p.y
         q = ps.pose.orientation
         yaw[i] = quat_to_yaw(q.x, q.y, q.z, q.w)
-    return Waypoints(t_ns=t, x=x, y=y, yaw=yaw)
+        if yaw[i] != yaw[i] and not problem:
+            problem = _pose_problem(i, q.x, q.y, q.z, q.w)
+    return Waypoints(t_ns=t, x=x, y=y, yaw=yaw, problem=problem)
 
 
 def path_msg(t_ns, x, y, yaw, frame_id: str = MAP_FRAME, header_ns: int | None = None) -> Path:

@@ -15,10 +15,14 @@ from av_plant_sim.vehicle import Plant, PlantDomainError
 from lpv_mpc_av import metrics as M
 from lpv_mpc_av.msg_math import NS_PER_S, measure_state
 from lpv_mpc_av.params import ControllerConfig, VehicleParams
-from lpv_mpc_controller.core import ControllerCore
+from lpv_mpc_controller.core import REFUSED, ControllerCore
+from lpv_mpc_controller.mpc import STATUS_CLASSES
 from reference_publisher.sampling import sample_waypoints
 
 DEFAULT_SUBSTEPS = 4
+# SimResult.status codes: the MPC's status classes, then a refused input (the safe command)
+STEP_CLASSES = STATUS_CLASSES + (REFUSED,)
+_CLASS_CODE = {c: i for i, c in enumerate(STEP_CLASSES)}
 
 
 @dataclass
@@ -36,6 +40,13 @@ class SimResult:
     cfg: ControllerConfig
     aborted: str = ""        # why the run stopped early ("" = ran to the end)
     metrics: dict = field(default_factory=dict)
+    status: np.ndarray | None = None  # (K,) index into STEP_CLASSES: solved, inaccurate, budget, fallback, refused
+
+    def class_counts(self) -> dict:
+        """Steps per class: qp_solved, qp_inaccurate, qp_budget, qp_fallback, refused."""
+        st = np.zeros(0, dtype=int) if self.status is None else self.status
+        n = np.bincount(st, minlength=len(STEP_CLASSES))
+        return {(c if c == REFUSED else "qp_" + c): int(n[i]) for i, c in enumerate(STEP_CLASSES)}
 
     @property
     def qp_failures(self) -> int:
@@ -68,6 +79,7 @@ def simulate(reference, cfg: ControllerConfig, *, duration: float | None = None,
     solved = np.ones(steps, dtype=bool)
     levels = np.zeros(steps, dtype=int)
     slack = np.zeros((steps, 3))
+    status = np.zeros(steps, dtype=int)
     aborted = ""
     k_done = 0
     for k in range(steps):
@@ -75,6 +87,7 @@ def simulate(reference, cfg: ControllerConfig, *, duration: float | None = None,
         cmd = core.compute(t_ns, measure_state(plant.x), wp)
         inputs[k] = cmd.u
         levels[k] = cmd.level
+        status[k] = _CLASS_CODE[cmd.status_class]
         if cmd.result is not None:
             r = cmd.result
             step_s[k], qp_s[k], qp_it[k], solved[k] = r.step_s, r.qp_solve_s, r.qp_iterations, r.solved
@@ -98,10 +111,11 @@ def simulate(reference, cfg: ControllerConfig, *, duration: float | None = None,
     n = k_done
     res = SimResult(t=np.arange(n + 1) * ts, states=states[:n + 1], inputs=inputs[:n], step_s=step_s[:n],
                     qp_solve_s=qp_s[:n], qp_iter=qp_it[:n], solved=solved[:n], levels=levels[:n],
-                    slack=slack[:n], reference=reference, cfg=cfg, aborted=aborted)
+                    slack=slack[:n], reference=reference, cfg=cfg, aborted=aborted, status=status[:n])
     if compute_metrics and n > 0:
         res.metrics = M.evaluate(res.t, res.states, res.inputs, reference, cfg.constraints, cfg.vehicle,
                                  step_s=res.step_s, qp_failures=res.qp_failures)
+        res.metrics.update(res.class_counts())
         res.metrics["aborted"] = aborted
         res.metrics["controller"] = cfg.formulation
         res.metrics["scenario"] = getattr(reference, "name", "path")

@@ -12,6 +12,7 @@ import numpy as np
 
 from lpv_mpc_av.params import (CONTROLLERS, THESIS_WEIGHTS, ParameterError,
                                default_controller_config, load_weights, thesis_preset)
+from lpv_mpc_av.sim import STEP_CLASSES
 from reference_publisher.references import ReferenceError, make_reference
 
 THESIS_SCENARIOS = tuple(THESIS_WEIGHTS)
@@ -73,7 +74,7 @@ def write_outputs(result, out: pathlib.Path, extra: dict | None = None) -> dict:
     s = result.reference.sample(path_t)
     ct = cross_track(result.states[:, 4:6], np.column_stack([s.x, s.y]))
     cols = ["t", "Vx", "Vy", "psi", "psidot", "X", "Y", "delta", "a", "step_ms", "qp_solve_ms", "qp_iter",
-            "solved", "X_ref", "Y_ref", "psi_ref", "Vx_ref", "cross_track_m"]
+            "solved", "qp_class", "X_ref", "Y_ref", "psi_ref", "Vx_ref", "cross_track_m"]
     with open(out / "timeseries.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(cols)
@@ -83,9 +84,10 @@ def write_outputs(result, out: pathlib.Path, extra: dict | None = None) -> dict:
             if k < K:
                 row += [repr(float(result.inputs[k, 0])), repr(float(result.inputs[k, 1])),
                         f"{result.step_s[k] * 1e3:.6f}", f"{result.qp_solve_s[k] * 1e3:.6f}",
-                        str(int(result.qp_iter[k])), str(int(result.solved[k]))]
+                        str(int(result.qp_iter[k])), str(int(result.solved[k])),
+                        STEP_CLASSES[int(result.status[k])]]
             else:
-                row += [""] * 6
+                row += [""] * 7
             row += [repr(float(ref[k, 4])), repr(float(ref[k, 5])), repr(float(ref[k, 2])),
                     repr(float(ref[k, 0])), f"{ct[k]:.9f}"]
             w.writerow(row)

@@ -7,6 +7,14 @@ the offline closed loop calls the same method with the same numbers.
 Safe command (documented fallback when the state or reference is unusable): keep the previous
 steering angle and move the acceleration command toward ``safe_decel`` (default -1 m/s^2) at the
 Delta-a rate limit; the command is always finite and inside the hard input limits.
+
+Refusal rules (ERROR and the safe command; the MPC never sees such a state): a state that is not
+six finite numbers; one outside the state domain (|Vx| > domain_vx_max, Vx below half of vx_min,
+|Vy| > domain_vy_max, |yaw rate| > domain_yaw_rate_max, |X| or |Y| > domain_position_max, |psi| >
+1e6 rad); a reference path that is unusable (Waypoints.validate, coordinates beyond
+domain_position_max) or asks for a speed or yaw rate outside the domain. Every refusal and every
+failed QP resets the MPC (plan, scheduling, warm start, OSQP's duals and rho), so no single bad
+input can change the steps after it beyond the safe command it was answered with.
 """
 from __future__ import annotations
 
@@ -22,6 +30,9 @@ from reference_publisher.sampling import (EXTRAPOLATED, IN_PAST, STARTS_LATER, W
                                           Waypoints, horizon_reference)
 
 OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
+STATE_NAMES = ("Vx", "Vy", "psi", "psidot", "X", "Y")
+PSI_MAX = 1e6  # |psi| [rad] beyond which a heading has lost its precision (1e6 rad: 160,000 turns)
+REFUSED = "refused"  # Command.counts key of safe commands (refused inputs)
 
 
 @dataclass
@@ -33,6 +44,12 @@ class Command:
     ref: np.ndarray | None = None  # horizon reference used (Np, 6)
     safe: bool = False            # True when the safe command replaced the MPC
     extra: dict = field(default_factory=dict)
+    counts: dict | None = None    # running counts: MPC status classes (solved, inaccurate, budget, fallback) and refused
+
+    @property
+    def status_class(self) -> str:
+        """solved | inaccurate | budget | fallback (from the MPC), or refused (the safe command)."""
+        return self.result.status_class if self.result is not None else REFUSED
 
 
 class ControllerCore:
@@ -46,6 +63,15 @@ class ControllerCore:
         self.last_stamp_ns = None
         self.safe_count = 0
         self.steps = 0
+        c = cfg.constraints
+        self._domain = (c.domain_vx_max, c.domain_vy_max, c.domain_yaw_rate_max, c.domain_position_max,
+                        0.5 * c.vx_min)
+
+    def counts(self) -> dict:
+        """Running counts of the step outcomes: the MPC's status classes and the refused steps."""
+        out = dict(self.mpc.counts)
+        out[REFUSED] = self.safe_count
+        return out
 
     def set_weights(self, weights):
         self.mpc.set_weights(weights)
@@ -58,14 +84,46 @@ class ControllerCore:
         self.u_prev = np.array([delta, a])
         self.safe_count += 1
         self.mpc.reset()
-        return Command(u=self.u_prev.copy(), level=level, message=reason, safe=True)
+        return Command(u=self.u_prev.copy(), level=level, message=reason, safe=True, counts=self.counts())
+
+    def domain_problem(self, x) -> str:
+        """Why the finite state x is outside the model's domain ("" when inside)."""
+        vx_max, vy_max, r_max, p_max, vx_lo = self._domain
+        vx, vy, psi, r, px, py = x
+        if vx < vx_lo:
+            return f"Vx = {vx:.2f} m/s is outside the model's domain (Vx >= {vx_lo:.2f} m/s)"
+        if vx > vx_max:
+            return f"Vx = {vx:.3g} m/s is outside the model's domain (|Vx| <= {vx_max:g} m/s, domain_vx_max)"
+        if abs(vy) > vy_max:
+            return f"Vy = {vy:.3g} m/s is outside the model's domain (|Vy| <= {vy_max:g} m/s, domain_vy_max)"
+        if abs(r) > r_max:
+            return (f"yaw rate = {r:.3g} rad/s is outside the model's domain (|psidot| <= {r_max:g} rad/s, "
+                    "domain_yaw_rate_max)")
+        if abs(px) > p_max or abs(py) > p_max:
+            return (f"position ({px:.3g}, {py:.3g}) m is outside the state domain (|X|, |Y| <= {p_max:g} m, "
+                    "domain_position_max)")
+        if abs(psi) > PSI_MAX:
+            return f"psi = {psi:.3g} rad is outside the state domain (|psi| <= {PSI_MAX:g} rad)"
+        return ""
 
     def compute(self, t_ns: int, x_meas, waypoints: Waypoints | None) -> Command:
         """One control step at time ``t_ns`` (the state's stamp) from the measured state
         [Vx, Vy, psi, psidot, X, Y] and the reference waypoints."""
-        x = np.asarray(x_meas, dtype=float)
-        if x.shape != (6,) or not math.isfinite(x.sum()):
-            return self.safe_command(f"state is not finite or malformed: {np.array2string(x, precision=3)}")
+        try:
+            x = np.asarray(x_meas, dtype=float)
+        except (TypeError, ValueError):
+            return self.safe_command(f"state is malformed: {x_meas!r:.80}")
+        if x.shape != (6,):
+            return self.safe_command(f"state is malformed: shape {x.shape}, expected 6 values")
+        if not math.isfinite(x.sum()):
+            bad = [f"{n} = {v}" for n, v in zip(STATE_NAMES, x) if not math.isfinite(v)]
+            if bad:
+                hint = (" (psi is NaN when the orientation is not a unit quaternion)"
+                        if not math.isfinite(x[2]) else "")
+                return self.safe_command("state is not finite: " + ", ".join(bad) + hint)
+        problem = self.domain_problem(x)  # cheap scalar tests; also catches sums that overflow
+        if problem:
+            return self.safe_command(problem)
         if self.last_stamp_ns is not None and t_ns <= self.last_stamp_ns:
             return self.safe_command(
                 f"state stamp {t_ns / NS_PER_S:.3f} s is not after the previous {self.last_stamp_ns / NS_PER_S:.3f} s",
@@ -73,12 +131,9 @@ class ControllerCore:
         if waypoints is None:
             return self.safe_command("no reference path received yet", level=WARN)
         try:
-            waypoints.validate()
+            waypoints.validate(self._domain[3])
         except WaypointError as exc:
             return self.safe_command(f"reference path rejected: {exc}")
-        if x[0] < self.cfg.constraints.vx_min * 0.5:
-            return self.safe_command(f"Vx = {x[0]:.2f} m/s is outside the model's domain (Vx >= "
-                                     f"{self.cfg.constraints.vx_min * 0.5:.2f} m/s)")
         psi = float(x[2])
         if self.psi_cont is not None:
             psi = self.psi_cont + (psi - self.psi_cont + math.pi) % (2 * math.pi) - math.pi
@@ -86,6 +141,11 @@ class ControllerCore:
         ref, flag = horizon_reference(waypoints, t_ns, s.ts_ns, s.horizon, psi)
         if flag & IN_PAST:
             return self.safe_command("reference path lies entirely in the past")
+        v_ref, r_ref = float(np.max(np.abs(ref[:, 0]))), float(np.max(np.abs(ref[:, 3])))
+        if not (v_ref <= self._domain[0] and r_ref <= self._domain[2]):
+            return self.safe_command(
+                f"reference path rejected: it asks for {v_ref:.3g} m/s and {r_ref:.3g} rad/s, outside the "
+                f"model's domain (domain_vx_max {self._domain[0]:g} m/s, domain_yaw_rate_max {self._domain[2]:g} rad/s)")
         level, message = OK, "ok"
         if flag & (EXTRAPOLATED | STARTS_LATER):
             level, message = WARN, ("reference path does not cover the horizon: extended along its last segment"
@@ -97,11 +157,18 @@ class ControllerCore:
             self.mpc.set_operating_point([ref[0, 0], 0.0, ref[0, 2], 0.0, ref[0, 4], ref[0, 5]],
                                          [0.0, p.mu * p.g])
         res = self.mpc.step(x, self.u_prev, ref)
-        if not res.solved:
+        if not math.isfinite(res.u[0] + res.u[1]):  # never reached in the tests; never a NaN out
+            self.mpc.reset()
+            return self.safe_command(f"the MPC returned a non-finite command ({res.status})")
+        cls = res.status_class
+        if cls == "fallback":
             level, message = WARN, f"QP failed ({res.status}); applied the shifted previous plan"
+        elif cls == "budget":
+            level, message = WARN, (f"QP out of its time budget or iteration cap ({res.status}, "
+                                    f"{res.qp_iterations} iterations); applied the best iterate")
         self.psi_cont = psi
         self.last_stamp_ns = int(t_ns)
         self.u_prev = res.u.copy()
         self.steps += 1
         return Command(u=res.u.copy(), level=level, message=message, result=res, ref=ref,
-                       extra={"coverage": flag})
+                       extra={"coverage": flag}, counts=self.counts())

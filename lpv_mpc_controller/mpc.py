@@ -39,8 +39,14 @@ from lpv_mpc_av.params import ControllerConfig
 from lpv_mpc_controller import kernels
 from lpv_mpc_controller.prediction import jacobians
 
-_SOLVED = {osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
+_S = osqp.SolverStatus
+_SOLVED = {_S.OSQP_SOLVED, _S.OSQP_SOLVED_INACCURATE}
+_BUDGET = {_S.OSQP_MAX_ITER_REACHED, _S.OSQP_TIME_LIMIT_REACHED}  # ran out: the iterate is usable
+# status classes of a step (MPCResult.status_class; counted in MPC.counts)
+SOLVED, INACCURATE, BUDGET, FALLBACK = "solved", "inaccurate", "budget", "fallback"
+STATUS_CLASSES = (SOLVED, INACCURATE, BUDGET, FALLBACK)
 INF = 1e30  # OSQP_INFTY
+NO_TIME_LIMIT = 1e10  # OSQP's own default time_limit (it refuses 0)
 I6 = np.eye(6)
 
 
@@ -52,7 +58,7 @@ class MPCResult:
     u_plan: np.ndarray           # (Np, 2) planned inputs
     x_pred: np.ndarray           # (Np + 1, 6) predicted states, x_pred[0] = current state
     status: str                  # OSQP status of the last QP, or "fallback: ..."
-    solved: bool                 # False when the fallback plan was used
+    solved: bool                 # False when the fallback plan was used (a plan of this step's QP otherwise)
     qp_iterations: int           # OSQP iterations (summed over NMPC re-linearisations)
     qp_solve_s: float            # OSQP's own solve time (summed)
     step_s: float                # the whole step: model evaluation, condensing, update, solve
@@ -74,6 +80,8 @@ class MPCResult:
             "soft_vx": float(self.slack[0]), "soft_vy": float(self.slack[1]), "soft_accel": float(self.slack[2]),
         }
     slack: np.ndarray = field(default_factory=lambda: np.zeros(3))  # soft Vx, Vy, accel violations
+    status_class: str = SOLVED   # solved | inaccurate (OSQP_SOLVED_INACCURATE) | budget (time budget or
+    #                              iteration cap ran out: the best iterate, clipped to the hard limits) | fallback
 
 
 class _QP:
@@ -95,19 +103,26 @@ class _QP:
             self.update_vec, self.update_mat = ext.update_data_vec, ext.update_data_mat
             self.warm_start, self.run = ext.warm_start, ext.solve
 
-    def solve(self):
-        """Send the current data and warm start, solve; returns (solution x or None, info)."""
+    def solve(self, cold=None):
+        """Send the current data and warm start, solve; returns (solution x or None, info).
+        ``cold``: called after the data update instead of the warm start (resets the duals)."""
         q, l, u, Px, Ax, x0 = self.data
         ext = self.ext
         if ext is None:
             s = self.solver
             s.update(q=q, l=l, u=u, Px=Px, Ax=Ax)
-            s.warm_start(x=x0)
+            if cold is not None:
+                cold()
+            else:
+                s.warm_start(x=x0)
             r = s.solve(raise_error=False)
             return r.x, r.info
         self.update_vec(q, l, u)
         self.update_mat(Px, None, Ax, None)
-        self.warm_start(x0, None)
+        if cold is not None:
+            cold()
+        else:
+            self.warm_start(x0, None)
         self.run()
         return ext.solution.x, ext.info
 
@@ -128,7 +143,9 @@ class MPC:
         self.formulation = cfg.formulation
         self.nd = 2 * self.Nc
         self.nz = self.nd + 3
-        self.qp_failures = 0  # running count over the MPC's life
+        self.qp_failures = 0  # running count over the MPC's life (fallback steps)
+        self.counts = dict.fromkeys(STATUS_CLASSES, 0)  # running count of each step's status class
+        self.budget_s = s.time_budget * s.ts  # per-step time budget (0: none)
         self._build_qp()
         nd = self.nd
         self._diag_s = (np.arange(nd, self.nz), np.arange(nd, self.nz))
@@ -250,8 +267,11 @@ class MPC:
                           warm_starting=True, adaptive_rho=True,
                           # a fixed interval keeps OSQP deterministic (the default adapts to timing)
                           adaptive_rho_interval=25, check_termination=s.osqp_check_termination,
-                          scaling=s.osqp_scaling)
+                          scaling=s.osqp_scaling, time_limit=self._osqp_time_limit(self.budget_s))
         self._qp = _QP(self.solver, self.q, self.l, self.u, self.Px, self.Ax, self._z0)
+        self._y0 = np.zeros(m)  # OSQP's duals after a reset (a failed QP's duals must not carry over)
+        self._rho0 = float(self.solver.settings.rho)
+        self._cold = False
         self._nout = nd + 2 * N + 6 * (N + 1) + 3  # du | u_plan | x_pred | slack of one result
         self.G = np.zeros((N, 6, nd))    # numpy path: sensitivity of x_{i+1} to the increments du
         self._no_prev = (np.zeros((N + 1, 6)), np.zeros((N, 2)))
@@ -291,12 +311,32 @@ class MPC:
         self.B[:] = self.ts * Ju[0]
         self.cvec[:] = self.ts * c0
 
+    @staticmethod
+    def _osqp_time_limit(budget_s: float) -> float:
+        """OSQP's time_limit (it counts the data update with its KKT refactorisation and the
+        solve) for a step budget: 90 % of it, the rest is left to the model, condensing and plan
+        (tens of microseconds)."""
+        return 0.9 * budget_s if budget_s > 0 else NO_TIME_LIMIT
+
     def reset(self, u_prev=None):
-        """Forget the previous plan (scheduling falls back to the current state). The running
-        count ``qp_failures`` is kept."""
+        """Forget the previous plan (scheduling falls back to the current state, warm start zero)
+        and OSQP's duals and step size rho (restored at the next solve), so nothing of an earlier
+        step carries over. The running counts (``qp_failures``, ``counts``) are kept."""
         self.prev_x_pred = None
         self.prev_u_plan = None
         self.prev_du = np.zeros((self.Nc, 2))
+        self._cold = True
+
+    def _cold_start(self):
+        """After a reset: OSQP's duals to zero and rho to its initial value (as right after setup)."""
+        self._cold = False
+        ext = self._qp.ext
+        if ext is not None:
+            ext.update_rho(self._rho0)
+            ext.warm_start(self._z0, self._y0)
+        else:
+            self.solver.update_settings(rho=self._rho0)
+            self.solver.warm_start(x=self._z0, y=self._y0)
 
     # ------------------------------------------------------------------ models
     def _schedule(self, x0, u_prev):
@@ -420,7 +460,7 @@ class MPC:
             kernels.assemble(self.ws.f, self.ws.i, x0, u_prev, ref, warm_du)
         else:
             self._assemble_numpy(x0, u_prev, ref, warm_du)
-        return self._qp.solve()
+        return self._qp.solve(self._cold_start if self._cold else None)
 
     def _assemble_numpy(self, x0, u_prev, ref, warm_du):
         """Reference implementation of the condensing and QP assembly (the kernel's oracle)."""
@@ -468,8 +508,16 @@ class MPC:
         np.take(Mt.ravel(), self.A_idx, out=self.Ax)
 
     def _finish(self, z, info, u_prev, t0, iters, solve_s, update_s, n_qp):
-        """The result of a step from the QP solution z (or the fallback plan when the QP failed)."""
-        if info.status_val in _SOLVED and z is not None:
+        """The result of a step from the QP solution z: solved, solved inaccurate, or (time budget or
+        iteration cap exhausted) the last iterate clipped to the hard limits; the fallback plan
+        when the QP failed or its solution is not finite."""
+        sv = info.status_val
+        cls = SOLVED if sv == _S.OSQP_SOLVED else INACCURATE if sv == _S.OSQP_SOLVED_INACCURATE else \
+            BUDGET if sv in _BUDGET else FALLBACK
+        if cls is BUDGET and z is not None:
+            z = np.array(z)
+            np.clip(z[:self.nd], -1.0, 1.0, out=z[:self.nd])  # |du| <= du_max (hard)
+        if cls is not FALLBACK and z is not None:
             out = np.empty(self._nout)  # du | u_plan | x_pred | |slack|, the arrays of this result
             if self.compiled:
                 ok = kernels.finish(self.ws.f, self.ws.i, z, u_prev, out)
@@ -480,8 +528,12 @@ class MPC:
                 self.prev_du = du = out[:nd].reshape(self.Nc, 2)
                 self.prev_u_plan = u_plan = out[nd:nd + 2 * N].reshape(N, 2)
                 self.prev_x_pred = x_pred = out[nd + 2 * N:-3].reshape(N + 1, 6)
+                if cls is BUDGET:  # the steering rows of an unconverged iterate: clip (hard limit)
+                    dm = self.c.delta_max
+                    np.clip(u_plan[:, 0], -dm, dm, out=u_plan[:, 0])
+                self.counts[cls] += 1
                 return MPCResult(u_plan[0].copy(), du, u_plan, x_pred, info.status, True, iters, solve_s,
-                                 time.perf_counter() - t0, n_qp, update_s, self.c, out[-3:])
+                                 time.perf_counter() - t0, n_qp, update_s, self.c, out[-3:], cls)
         return self._fallback(info, u_prev, t0, iters, solve_s, update_s, n_qp)
 
     def _finish_numpy(self, z, u_prev, out) -> bool:
@@ -497,17 +549,22 @@ class MPC:
 
     def _fallback(self, info, u_prev, t0, iters, solve_s, update_s, n_qp):
         """Documented fallback for a failed QP: the previous plan shifted by one step, clipped to
-        the hard input limits; counted in ``qp_failures``."""
+        the hard input limits; counted in ``qp_failures``. Afterwards the MPC is reset (plan,
+        scheduling, OSQP's duals and rho), so a failed QP cannot influence later steps."""
         N, nd, c = self.N, self.nd, self.c
         self.qp_failures += 1
+        self.counts[FALLBACK] += 1
         du = self.shifted_warm_start().copy()
         u_plan = u_prev + np.cumsum(du, axis=0)[self._hold]
         np.clip(u_plan[:, 0], -c.delta_max, c.delta_max, out=u_plan[:, 0])
         x_pred = self.xf.copy()
         x_pred[1:] += (self.Gs.reshape(6 * N, nd) @ (du.ravel() / self.dscale)).reshape(N, 6)
-        self.prev_du, self.prev_u_plan, self.prev_x_pred = du, u_plan, x_pred
+        if not (math.isfinite(u_plan.sum()) and math.isfinite(x_pred.sum())):
+            u_plan[:] = u_prev  # nothing usable: hold the previous input (finite: checked by the core)
+            x_pred[:] = self.xf[0]
+        self.reset()
         return MPCResult(u_plan[0].copy(), du, u_plan, x_pred, f"fallback: {info.status}", False, iters, solve_s,
-                         time.perf_counter() - t0, n_qp, update_s, c, np.zeros(3))
+                         time.perf_counter() - t0, n_qp, update_s, c, np.zeros(3), FALLBACK)
 
     def shifted_warm_start(self):
         """The previous plan's increments shifted by one step (last one zero)."""
@@ -554,7 +611,10 @@ class MPC:
         q, l, u, Px, Ax, z0 = data
         update_vec(q, l, u)
         update_mat(Px, None, Ax, None)
-        warm_start(z0, None)
+        if self._cold:
+            self._cold_start()
+        else:
+            warm_start(z0, None)
         solve()
         info = ext.info
         return self._finish(ext.solution.x, info, u_prev, t0, info.iter, info.solve_time, info.update_time, 1)
@@ -583,7 +643,15 @@ class MPC:
         u_plan = u_prev + np.cumsum(du, axis=0)[self._hold]
         iters, solve_s, update_s, n_qp = 0, 0.0, 0.0, 0
         z = info = None
+        ext = self._qp.ext
+        settings = ext.get_settings() if (ext is not None and self.budget_s > 0) else None
         for _ in range(s.nmpc_max_iter):
+            if settings is not None:  # each QP gets what is left of the step's budget
+                left = self.budget_s - (time.perf_counter() - t0)
+                if n_qp and left < 0.1 * self.budget_s:
+                    break  # no time for another re-linearisation: keep the last plan
+                settings.time_limit = max(self._osqp_time_limit(left), 1e-6)
+                ext.update_settings(settings)
             if self.compiled:
                 kernels.rollout(self.ws.f, self.ws.i, x0, u_plan, self._xs, True)
             else:
@@ -597,7 +665,7 @@ class MPC:
             update_s += info.update_time
             n_qp += 1
             if info.status_val not in _SOLVED or z is None or not math.isfinite(z.sum()):
-                break
+                break  # failed, or out of time / iterations: _finish decides (iterate or fallback)
             du_new = (z[:self.nd] * self.dscale).reshape(self.Nc, 2)
             u_new = u_prev + np.cumsum(du_new, axis=0)[self._hold]
             change = float(np.max(np.abs(u_new - u_plan)))

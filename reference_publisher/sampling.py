@@ -35,6 +35,7 @@ class Waypoints:
     x: np.ndarray
     y: np.ndarray
     yaw: np.ndarray   # wrapped to (-pi, pi], as read back from a quaternion
+    problem: str = ""  # set by a decoder that found the path unusable (e.g. a non-unit quaternion)
 
     _stacked: np.ndarray | None = None
     _valid: bool = False
@@ -55,16 +56,24 @@ class Waypoints:
         i = int(np.searchsorted(self.t_ns, t_ns, side="right")) - 1
         i = max(i, 0)
         sl = slice(i, i + count)
-        return Waypoints(self.t_ns[sl], self.x[sl], self.y[sl], self.yaw[sl])
+        return Waypoints(self.t_ns[sl], self.x[sl], self.y[sl], self.yaw[sl], self.problem)
 
-    def validate(self) -> None:
-        """Raise :class:`WaypointError` if unusable (checked once per object: treat as immutable)."""
+    def validate(self, position_max: float = math.inf) -> None:
+        """Raise :class:`WaypointError` if unusable: fewer than 2 poses, a decoder's ``problem``,
+        non-finite poses, |X| or |Y| above ``position_max``, stamps not strictly increasing
+        (checked once per object: treat as immutable)."""
         if self._valid:
             return
+        if self.problem:
+            raise WaypointError(self.problem)
         if len(self) < 2:
             raise WaypointError(f"a reference path needs at least 2 poses, got {len(self)}")
         if not (np.all(np.isfinite(self.x)) and np.all(np.isfinite(self.y)) and np.all(np.isfinite(self.yaw))):
             raise WaypointError("reference path has non-finite poses")
+        big = max(float(np.max(np.abs(self.x))), float(np.max(np.abs(self.y))))
+        if big > position_max:
+            raise WaypointError(f"reference path has a coordinate of {big:.3g} m, beyond the "
+                                f"state domain's {position_max:g} m (domain_position_max)")
         d = np.diff(self.t_ns)
         if np.any(d <= 0):
             raise WaypointError("reference path stamps are not strictly increasing")

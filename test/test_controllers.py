@@ -86,11 +86,14 @@ def test_osqp_is_set_up_once_and_only_updated(monkeypatch):
         assert calls["setup"] == 1 and calls["update"] >= len(r.inputs) and len(calls["sizes"]) == 1
 
 
-def test_failed_qp_falls_back_to_shifted_plan_without_nan():
+def test_iteration_cap_gives_the_best_iterate_within_the_hard_limits():
+    """A QP stopped by the iteration cap (or the time budget) uses its last iterate, clipped to
+    the hard limits, counted as 'budget' (not as a failure), never a NaN."""
     cfg = thesis_preset("parabola", "lpv")
     cfg = cfg.replace(mpc=MPCSettings(max_iter=10, eps_abs=1e-9, eps_rel=1e-9))
     r = simulate(make_reference("parabola"), cfg, duration=3.0)
-    assert r.qp_failures > 0
+    assert r.qp_failures == 0 and r.metrics["qp_budget"] > 0
+    assert r.metrics["qp_budget"] + r.metrics["qp_solved"] + r.metrics["qp_inaccurate"] == len(r.inputs)
     assert np.all(np.isfinite(r.inputs))
     c = cfg.constraints
     assert np.all(np.abs(r.inputs[:, 0]) <= c.delta_max + 1e-12)
