@@ -7,6 +7,7 @@ same field metadata (``RANGES``), so a value refused here is refused there with 
 """
 from __future__ import annotations
 
+import array
 import dataclasses
 import math
 import pathlib
@@ -33,9 +34,24 @@ def config_path(name: str) -> pathlib.Path:
     raise FileNotFoundError(f"config file {name!r} not found in " + ", ".join(map(str, CONFIG_DIRS)))
 
 
+def _is_number(value) -> bool:
+    """A finite real number (int or float, not bool; ints too large for a float are not)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False
+
+
+def _short(value, n: int = 60) -> str:
+    r = repr(value)
+    return r if len(r) <= n else r[:n] + "..."
+
+
 def _check_range(name: str, value: float, lo: float, hi: float, lo_open=False, hi_open=False):
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-        raise ParameterError(f"{name} must be a finite number, got {value!r}")
+    if not _is_number(value):
+        raise ParameterError(f"{name} must be a finite number, got {_short(value)}")
     if (value <= lo if lo_open else value < lo) or (value >= hi if hi_open else value > hi):
         lb = "(" if lo_open else "["
         ub = ")" if hi_open else "]"
@@ -124,6 +140,21 @@ R_NAMES = ("delta", "a")
 WEIGHT_MAX = 1e6
 
 
+def _number_list(name: str, value, n: int, what: str) -> tuple:
+    """``value`` as a tuple of n floats; ParameterError for anything else (a string, a scalar,
+    null, a mapping, bytes, a list of non-numbers)."""
+    if isinstance(value, (np.ndarray, array.array)):  # numpy vectors, rclpy's double[] values
+        value = value.tolist()
+    if not isinstance(value, (list, tuple)):
+        raise ParameterError(f"{name} needs {n} values ({what}), got {type(value).__name__} {_short(value)}")
+    if len(value) != n:
+        raise ParameterError(f"{name} needs {n} values ({what}), got {len(value)}")
+    for v in value:
+        if not _is_number(v):
+            raise ParameterError(f"{name} needs {n} finite numbers ({what}), got {_short(v)}")
+    return tuple(float(v) for v in value)
+
+
 @dataclass(frozen=True)
 class Weights:
     """Diagonal cost weights: Q on the six state errors, R on the two input increments."""
@@ -131,12 +162,8 @@ class Weights:
     r: tuple = (0.297, 0.846)
 
     def __post_init__(self):
-        q = tuple(float(v) for v in self.q)
-        r = tuple(float(v) for v in self.r)
-        if len(q) != 6:
-            raise ParameterError(f"q_diag needs 6 values (Vx, Vy, psi, psidot, X, Y), got {len(q)}")
-        if len(r) != 2:
-            raise ParameterError(f"r_diag needs 2 values (delta, a), got {len(r)}")
+        q = _number_list("q_diag", self.q, 6, "Vx, Vy, psi, psidot, X, Y")
+        r = _number_list("r_diag", self.r, 2, "delta, a")
         for n, v in zip(Q_NAMES, q):
             _check_range(f"q_diag[{n}]", v, 0.0, WEIGHT_MAX)
         for n, v in zip(R_NAMES, r):
@@ -148,9 +175,7 @@ class Weights:
 
     @classmethod
     def from_vector(cls, v) -> "Weights":
-        v = [float(x) for x in v]
-        if len(v) != 8:
-            raise ParameterError(f"a weight vector has 8 entries (6 Q, 2 R), got {len(v)}")
+        v = _number_list("weight vector", v, 8, "6 Q, 2 R")
         return cls(q=tuple(v[:6]), r=tuple(v[6:]))
 
     def vector(self) -> np.ndarray:
@@ -231,12 +256,34 @@ class ControllerConfig:
     mpc: MPCSettings = field(default_factory=MPCSettings)
 
     def __post_init__(self):
-        if self.formulation not in CONTROLLERS:
+        if not isinstance(self.formulation, str) or self.formulation not in CONTROLLERS:
             raise ParameterError(
-                f"controller {self.formulation!r} is not one of {', '.join(CONTROLLERS)}")
+                f"controller {_short(self.formulation)} is not one of {', '.join(CONTROLLERS)}")
 
     def replace(self, **kw) -> "ControllerConfig":
         return dataclasses.replace(self, **kw)
+
+
+_YAML_ERRORS = (yaml.YAMLError, ValueError, TypeError, OverflowError, RecursionError)  # what safe_load may raise
+
+
+def _read_yaml(path: pathlib.Path, what: str):
+    """The YAML document of a text file; ParameterError (naming the file) for anything unreadable:
+    a missing file, a directory, binary or non-UTF-8 bytes, bad YAML (PyYAML also raises ValueError
+    on an impossible date, RecursionError on deep nesting)."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ParameterError(f"cannot read {what} {path}: not a UTF-8 text file") from None
+    except OSError as exc:
+        raise ParameterError(f"cannot read {what} {path}: {exc.strerror or exc}") from None
+    if "\x00" in text:
+        raise ParameterError(f"cannot read {what} {path}: binary data (NUL bytes)")
+    try:
+        return yaml.safe_load(text)
+    except _YAML_ERRORS as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ParameterError(f"cannot read {what} {path}: {first}") from None
 
 
 def _from_mapping(cls, data: dict, where: str):
@@ -250,15 +297,12 @@ def _from_mapping(cls, data: dict, where: str):
 def load_ros_params(path, node_name: str | None = None) -> dict:
     """The ``ros__parameters`` mapping of ``node_name`` (or the only node) in a ROS 2 YAML file."""
     path = pathlib.Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ParameterError(f"cannot read parameter file {path}: {exc}") from None
+    data = _read_yaml(path, "parameter file")
     if not isinstance(data, dict) or not data:
         raise ParameterError(f"{path}: expected 'node_name: ros__parameters: ...'")
     if node_name is None:
         if len(data) != 1:
-            raise ParameterError(f"{path}: several nodes ({', '.join(data)}); name one")
+            raise ParameterError(f"{path}: several nodes ({', '.join(map(str, data))}); name one")
         node_name = next(iter(data))
     key = node_name if node_name in data else ("/**" if "/**" in data else None)
     if key is None:
@@ -267,13 +311,16 @@ def load_ros_params(path, node_name: str | None = None) -> dict:
     params = section.get("ros__parameters") if isinstance(section, dict) else None
     if not isinstance(params, dict):
         raise ParameterError(f"{path}: '{key}' has no ros__parameters mapping")
+    bad = [k for k in params if not isinstance(k, str)]
+    if bad:
+        raise ParameterError(f"{path}: parameter names must be strings, got {_short(bad[0])}")
     return params
 
 
 def weights_from_params(params: dict, where: str = "weights") -> Weights:
     if "q_diag" not in params or "r_diag" not in params:
         raise ParameterError(f"{where}: needs q_diag (6 values) and r_diag (2 values)")
-    return Weights(q=tuple(params["q_diag"]), r=tuple(params["r_diag"]))
+    return Weights(q=params["q_diag"], r=params["r_diag"])
 
 
 def load_weights(spec: str, scenario: str | None = None) -> Weights:
@@ -285,10 +332,7 @@ def load_weights(spec: str, scenario: str | None = None) -> Weights:
     p = pathlib.Path(spec)
     if not p.exists():
         raise ParameterError(f"weights {spec!r}: not 'thesis', a scenario name, or an existing YAML file")
-    try:
-        data = yaml.safe_load(p.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ParameterError(f"cannot read weights file {p}: {exc}") from None
+    data = _read_yaml(p, "weights file") or {}
     params = load_ros_params(p, "controller" if isinstance(data, dict) and "controller" in data else None)
     return weights_from_params(params, where=str(p))
 
@@ -300,6 +344,8 @@ VEHICLE_KEYS = {f.name for f in dataclasses.fields(VehicleParams)}
 
 def controller_config_from_params(params: dict, where: str = "controller") -> ControllerConfig:
     """Build a ControllerConfig from a flat ``ros__parameters`` mapping (as in config/controller.yaml)."""
+    if not isinstance(params, dict):
+        raise ParameterError(f"{where}: expected a mapping of parameters, got {type(params).__name__}")
     known = MPC_KEYS | CONSTRAINT_KEYS | VEHICLE_KEYS | {"formulation", "q_diag", "r_diag"}
     extra = {k for k in params if k not in known}
     params = {k: v for k, v in params.items() if k in known}

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import math
 import pathlib
 import sys
 
@@ -113,23 +114,50 @@ def plot_run(result, out: pathlib.Path):
             plots.inputs_figure([run], out / "inputs.png"), plots.errors_figure([run], out / "errors.png")]
 
 
+MAX_DURATION = 86400.0  # [s] one simulated day: longer runs would hold millions of steps in memory
+
+
+def check_duration(duration) -> None:
+    """ParameterError unless --duration is a finite number in (0, MAX_DURATION]."""
+    if duration is None:
+        return
+    if not (math.isfinite(duration) and 0 < duration <= MAX_DURATION):
+        raise ParameterError(f"--duration must be a number of seconds in (0, {MAX_DURATION:g}], got {duration}")
+
+
+def prepare_out(out: pathlib.Path) -> None:
+    """Create the output directory; ParameterError when it is a file or cannot be created."""
+    if out.exists() and not out.is_dir():
+        raise ParameterError(f"--out {out} is a file, not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ParameterError(f"--out {out}: cannot create the directory ({exc.strerror or exc})") from None
+
+
 def run(args) -> int:
     from lpv_mpc_av.sim import simulate
+    out = pathlib.Path(args.out)
     try:
+        check_duration(args.duration)
         reference = make_reference(args.scenario, speed=args.speed)
         cfg, preset = build_config(args, args.controller)
+        if args.duration is not None and args.duration < cfg.mpc.ts:
+            raise ParameterError(f"--duration {args.duration} s is shorter than one control period ({cfg.mpc.ts} s)")
+        prepare_out(out)
     except (ReferenceError, ParameterError, FileNotFoundError) as exc:
         print(f"lpv-mpc sim: error: {exc}", file=sys.stderr)
         return 2
     result = simulate(reference, cfg, duration=args.duration)
-    out = pathlib.Path(args.out)
     metrics = write_outputs(result, out, {"preset": preset})
     if args.plot:
         plot_run(result, out)
     m = metrics
+    nan = float("nan")
     print(f"{reference.name} / {cfg.formulation} ({preset} preset, Np={cfg.mpc.horizon}, Nc={cfg.mpc.control_horizon}, "
-          f"Ts={cfg.mpc.ts}): cross-track RMS {m['cross_track_rms_m']:.4f} m, max {m['cross_track_max_m']:.4f} m, "
-          f"QP failures {m['qp_failures']}, step median {m.get('step_ms_median', float('nan')):.3f} ms"
+          f"Ts={cfg.mpc.ts}): cross-track RMS {m.get('cross_track_rms_m', nan):.4f} m, max "
+          f"{m.get('cross_track_max_m', nan):.4f} m, QP failures {m.get('qp_failures', 0)}, "
+          f"step median {m.get('step_ms_median', nan):.3f} ms"
           + (f"  [{result.aborted}]" if result.aborted else ""))
     print(f"wrote {out / 'timeseries.csv'} and {out / 'metrics.json'}" + (" and figures" if args.plot else ""))
     return 0

@@ -21,6 +21,15 @@ class ReferenceError(ValueError):
     """A reference cannot be built (bad scenario name, malformed CSV, too few waypoints)."""
 
 
+# Plausibility bounds of user waypoints: beyond them a spline's derivatives lose all precision
+# or overflow (a coordinate of 1e300 gives inf speeds); the controller's own state domain
+# (domain_position_max, default 1e7 m) is tighter.
+COORD_MAX = 1e9      # |X|, |Y| [m]
+TIME_MAX = 1e9       # |t| [s]
+MIN_DT = 1e-6        # smallest waypoint time step [s]
+MIN_SEGMENT = 1e-6   # smallest distance between untimed waypoints [m]
+
+
 @dataclass
 class ReferenceSample:
     """Arrays of equal length: time t, position X, Y, heading psi, speed v, yaw rate psidot."""
@@ -153,19 +162,25 @@ class SplinePath(Reference):
             raise ReferenceError("a path needs at least 2 waypoints with X and Y")
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
             raise ReferenceError("path waypoints must be finite numbers")
+        big = max(float(np.max(np.abs(x))), float(np.max(np.abs(y))))
+        if big > COORD_MAX:
+            raise ReferenceError(f"path waypoint coordinate {big:.3g} m is beyond {COORD_MAX:g} m")
         if t is None:
-            if speed is None or not (math.isfinite(speed) and speed > 0):
-                raise ReferenceError("untimed waypoints need a positive speed")
+            if speed is None or isinstance(speed, bool) or not isinstance(speed, (int, float)) \
+                    or not (math.isfinite(speed) and 1e-3 <= speed <= 1e3):
+                raise ReferenceError(f"untimed waypoints need a speed in [0.001, 1000] m/s, got {speed!r}")
             seg = np.hypot(np.diff(x), np.diff(y))
-            if np.any(seg <= 0):
-                raise ReferenceError("consecutive waypoints must be distinct")
+            if np.any(seg < MIN_SEGMENT):
+                raise ReferenceError(f"consecutive waypoints must be distinct (at least {MIN_SEGMENT:g} m apart)")
             t = np.concatenate([[0.0], np.cumsum(seg)]) / speed
         else:
             t = np.asarray(t, dtype=float)
             if t.shape != x.shape or not np.all(np.isfinite(t)):
                 raise ReferenceError("waypoint times must be finite, one per waypoint")
-            if np.any(np.diff(t) <= 0):
-                raise ReferenceError("waypoint times must be strictly increasing")
+            if float(np.max(np.abs(t))) > TIME_MAX:
+                raise ReferenceError(f"waypoint times must be within {TIME_MAX:g} s")
+            if np.any(np.diff(t) < MIN_DT):
+                raise ReferenceError(f"waypoint times must be strictly increasing (steps of at least {MIN_DT:g} s)")
             t = t - t[0]
         bc = "natural" if x.shape[0] > 2 else "not-a-knot"
         self._sx = CubicSpline(t, x, bc_type=bc)
@@ -174,7 +189,7 @@ class SplinePath(Reference):
         self.sim_time = float(sim_time if sim_time is not None else self.t_end)
         self.name = name
         probe = np.hypot(self._sx(t, 1), self._sy(t, 1))
-        if np.any(probe <= 1e-9):
+        if not np.all(probe > 1e-9):  # also catches a spline that overflowed (NaN)
             raise ReferenceError("the path stops (zero speed) at a waypoint: the heading is undefined")
 
     def _sample_inside(self, t):
@@ -205,25 +220,38 @@ def load_csv_path(path, speed: float | None = None, name: str | None = None) -> 
     """
     path = pathlib.Path(path)
     try:
-        rows = [r for r in csv.reader(path.read_text().splitlines()) if r and not r[0].lstrip().startswith("#")]
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ReferenceError(f"cannot read path CSV {path}: not a UTF-8 text file") from None
     except OSError as exc:
+        raise ReferenceError(f"cannot read path CSV {path}: {exc.strerror or exc}") from None
+    if "\x00" in text:
+        raise ReferenceError(f"cannot read path CSV {path}: binary data (NUL bytes)")
+    try:
+        rows = [r for r in csv.reader(text.splitlines()) if r and not r[0].lstrip().startswith("#")]
+    except csv.Error as exc:
         raise ReferenceError(f"cannot read path CSV {path}: {exc}") from None
     if not rows:
         raise ReferenceError(f"{path}: no waypoints")
     header = [c.strip().lower() for c in rows[0]]
     if all(h in ("t", "x", "y", "time") for h in header):
         rows = rows[1:]
-        cols = header
+        cols = ["t" if h == "time" else h for h in header]
+        if sorted(cols) not in (["x", "y"], ["t", "x", "y"]):
+            raise ReferenceError(f"{path}: the header must name the columns t,X,Y or X,Y once each, got "
+                                 f"{','.join(header)}")
     else:
         cols = ["t", "x", "y"] if len(rows[0]) == 3 else ["x", "y"]
+    for k, r in enumerate(rows):
+        if len(r) != len(cols):
+            raise ReferenceError(f"{path}: every row needs {len(cols)} columns ({', '.join(cols)}); "
+                                 f"waypoint {k + 1} has {len(r)}")
     try:
-        data = np.array([[float(c) for c in r] for r in rows], dtype=float)
+        data = np.array([[float(c) for c in r] for r in rows], dtype=float).reshape(len(rows), len(cols))
     except ValueError as exc:
         raise ReferenceError(f"{path}: non-numeric waypoint ({exc})") from None
-    if data.ndim != 2 or data.shape[1] != len(cols):
-        raise ReferenceError(f"{path}: every row needs {len(cols)} columns ({', '.join(cols)})")
     idx = {c: i for i, c in enumerate(cols)}
-    tcol = idx.get("t", idx.get("time"))
+    tcol = idx.get("t")
     name = name or path.stem
     if tcol is not None:
         return SplinePath(data[:, idx["x"]], data[:, idx["y"]], t=data[:, tcol], name=name)

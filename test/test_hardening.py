@@ -64,11 +64,14 @@ def test_out_of_domain_state_is_refused_and_changes_nothing_later(u_shape_states
     # every good step afterwards is an OK, converged QP (no max-iterations chain, no fallback)
     assert all(c.level == OK and c.status_class in ("solved", "inaccurate") for c in after), \
         [c.message for c in after if c.level != OK][:3]
-    # bit-identical to a run that got a NaN state there (the same refusal path) ...
+    # equal to a run that got a NaN state there (the same refusal path) ...
     nan = states[K0].copy()
     nan[2] = math.nan
     _, after_nan = replay(cfg, wp, states, nan)
-    assert all(np.array_equal(a.u, b.u) for a, b in zip(after, after_nan))
+    # (to rounding: two fresh cores can differ in the last bit, OSQP's vector code depends on
+    # memory alignment; the project's closed-loop identity standard is 1e-9)
+    d = [(j, a.u - b.u) for j, (a, b) in enumerate(zip(after, after_nan)) if np.max(np.abs(a.u - b.u)) > 1e-9]
+    assert not d, d[:3]
     # ... and after a bounded recovery the same commands as a run that never saw it: the only
     # trace is the safe command's Delta-a step, which decays
     _, clean = replay(cfg, wp, states)
@@ -119,6 +122,9 @@ def test_failed_qp_resets_the_mpc_to_a_fresh_one(formulation, compiled):
     """A QP that fails (NaN data) is answered by the shifted plan; the step after it is
     bit-identical to a fresh MPC's first step (warm start, scheduling, OSQP duals and rho reset)."""
     cfg = thesis_preset("u_shape", formulation)
+    # no wall-clock budget here: nmpc's re-linearisations stop when it runs low, which would
+    # make the comparison depend on the machine's load (the iteration cap stays)
+    cfg = cfg.replace(mpc=dataclasses.replace(cfg.mpc, time_budget=0.0))
     x = np.array([15.0, 0.1, 0.05, 0.01, 1.0, 250.3])
     ref = np.tile(x, (cfg.mpc.horizon, 1))
     ref[:, 4] = 0.75 * np.arange(cfg.mpc.horizon)

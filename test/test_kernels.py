@@ -33,7 +33,11 @@ def states_along(scenario, formulation, n=12, seed=0):
             m = core.mpc
             xp = x + rng.normal(0.0, [0.3, 0.1, 0.05, 0.02, 0.3, 0.3])
             out.append((xp, core.u_prev.copy(), cmd.ref, m.prev_x_pred, m.prev_u_plan, m.prev_du))
-        x = cmd.result.x_pred[1]
+        if cmd.result is None:  # refused: the open-loop prediction left the state domain
+            s = make_reference(scenario).sample([(k + 1) * cfg.mpc.ts])  # (lpv-thesis diverges): restart on the path
+            x = np.array([s.v[0], 0.0, s.psi[0], s.psidot[0], s.x[0], s.y[0]])
+        else:
+            x = cmd.result.x_pred[1]
     return cfg, out
 
 
