@@ -204,8 +204,8 @@ MPC_RANGES = {
     "nmpc_tol": (1e-12, 1.0, "NMPC convergence tolerance on the input plan [rad, m/s^2]"),
     "nmpc_max_iter": (1, 100, "NMPC re-linearisation cap per step"),
     "terminal_weight": (0.0, 1e4, "multiplier of Q on the last predicted state"),
-    "time_budget": (0.0, 100.0, "per-step time budget as a fraction of Ts, enforced inside OSQP (its "
-                    "time_limit; 0: none); on expiry the best iterate is used"),
+    "time_budget": (0.0, 100.0, "real-time mode: per-step time budget as a fraction of Ts, enforced inside "
+                    "OSQP (its time_limit; 0: none); on expiry the best iterate is used"),
 }
 
 
@@ -219,7 +219,7 @@ class MPCSettings:
     osqp_scaling: int = 0
     eps_abs: float = 1e-5
     eps_rel: float = 1e-5
-    max_iter: int = 4000
+    max_iter: int = 2000        # 2x the most any converging QP of the scenarios needed (1024): see docs/bad_input.md
     osqp_check_termination: int = 8  # OSQP's default is 25; 8 measured fastest (bench/osqp_termination.py)
     nmpc_tol: float = 1e-4
     nmpc_max_iter: int = 10

@@ -61,15 +61,18 @@ def reference_waypoints(reference, duration: float, ts_ns: int, horizon: int):
 
 def simulate(reference, cfg: ControllerConfig, *, duration: float | None = None,
              plant_vehicle: VehicleParams | None = None, substeps: int = DEFAULT_SUBSTEPS, x0=None,
-             abort_error_m: float = 100.0, progress=None, compute_metrics: bool = True) -> SimResult:
-    """Run the closed loop for ``duration`` seconds (default: the scenario's)."""
+             abort_error_m: float = 100.0, progress=None, compute_metrics: bool = True,
+             realtime: bool = False) -> SimResult:
+    """Run the closed loop for ``duration`` seconds (default: the scenario's). ``realtime``: the
+    controller enforces its wall-clock time budget as the real-time node does (results then
+    depend on the machine's load when the budget binds)."""
     duration = float(reference.sim_time if duration is None else duration)
     ts_ns = cfg.mpc.ts_ns
     ts = ts_ns / NS_PER_S
     wp, steps = reference_waypoints(reference, duration, ts_ns, cfg.mpc.horizon)
     x0 = reference.initial_state() if x0 is None else np.asarray(x0, dtype=float)
     plant = Plant(plant_vehicle or cfg.vehicle, x0, substeps=substeps)
-    core = ControllerCore(cfg)
+    core = ControllerCore(cfg, realtime=True) if realtime else ControllerCore(cfg)
     states = np.empty((steps + 1, 6))
     states[0] = plant.state
     inputs = np.zeros((steps, 2))

@@ -53,9 +53,12 @@ class Command:
 
 
 class ControllerCore:
-    def __init__(self, cfg: ControllerConfig, *, safe_decel: float = -1.0, u0=None):
+    def __init__(self, cfg: ControllerConfig, *, safe_decel: float = -1.0, u0=None, realtime: bool = False):
+        """``realtime``: enforce the per-step wall-clock budget (``time_budget`` x Ts) inside OSQP
+        (the real-time node); off, the step is bounded by the iteration cap alone and results do
+        not depend on the machine's load (offline runs, PSO, lock-step)."""
         self.cfg = cfg
-        self.mpc = MPC(cfg)
+        self.mpc = MPC(cfg, realtime=True) if realtime else MPC(cfg)
         self.safe_decel = float(safe_decel)
         p = cfg.vehicle
         self.u_prev = np.array(u0 if u0 is not None else (0.0, p.mu * p.g), dtype=float)

@@ -130,8 +130,12 @@ class _QP:
 class MPC:
     """A condensed MPC of one formulation. Call :meth:`step` once per control period."""
 
-    def __init__(self, cfg: ControllerConfig, operating_point=None, *, compiled: bool | None = None):
-        """``compiled``: use the numba kernels (default: when numba is available)."""
+    def __init__(self, cfg: ControllerConfig, operating_point=None, *, compiled: bool | None = None,
+                 realtime: bool = False):
+        """``compiled``: use the numba kernels (default: when numba is available). ``realtime``:
+        enforce the wall-clock time budget (``time_budget`` x Ts) inside OSQP; without it a step
+        is bounded by the iteration cap alone and its result does not depend on the machine's
+        load (offline runs, PSO, lock-step)."""
         self.compiled = kernels.AVAILABLE if compiled is None else bool(compiled)
         if self.compiled and not kernels.AVAILABLE:
             raise RuntimeError("compiled kernels requested but numba is not available")
@@ -145,7 +149,8 @@ class MPC:
         self.nz = self.nd + 3
         self.qp_failures = 0  # running count over the MPC's life (fallback steps)
         self.counts = dict.fromkeys(STATUS_CLASSES, 0)  # running count of each step's status class
-        self.budget_s = s.time_budget * s.ts  # per-step time budget (0: none)
+        self.realtime = bool(realtime)
+        self.budget_s = s.time_budget * s.ts if realtime else 0.0  # per-step wall-clock budget (0: none)
         self._build_qp()
         nd = self.nd
         self._diag_s = (np.arange(nd, self.nz), np.arange(nd, self.nz))
@@ -650,7 +655,7 @@ class MPC:
                 left = self.budget_s - (time.perf_counter() - t0)
                 if n_qp and left < 0.1 * self.budget_s:
                     break  # no time for another re-linearisation: keep the last plan
-                settings.time_limit = max(self._osqp_time_limit(left), 1e-6)
+                settings.time_limit = max(0.9 * left, 1e-7)  # positive: OSQP refuses 0
                 ext.update_settings(settings)
             if self.compiled:
                 kernels.rollout(self.ws.f, self.ws.i, x0, u_plan, self._xs, True)

@@ -87,7 +87,7 @@ def make_node(context, stop):
             self.cfg = controller_config({k: v[k] for k in v if k not in {s.name for s in node_specs()}})
             self.mode = v["mode"]
             warm_up(self.cfg)
-            self.core = ControllerCore(self.cfg, safe_decel=v["safe_decel"])
+            self.core = ControllerCore(self.cfg, safe_decel=v["safe_decel"], realtime=self.mode == "realtime")
             self.weights = self.cfg.weights
             self.add_on_set_parameters_callback(weights_callback(self, lambda: self.weights, self.set_weights))
             s = self.cfg.mpc

@@ -122,9 +122,6 @@ def test_failed_qp_resets_the_mpc_to_a_fresh_one(formulation, compiled):
     """A QP that fails (NaN data) is answered by the shifted plan; the step after it is
     bit-identical to a fresh MPC's first step (warm start, scheduling, OSQP duals and rho reset)."""
     cfg = thesis_preset("u_shape", formulation)
-    # no wall-clock budget here: nmpc's re-linearisations stop when it runs low, which would
-    # make the comparison depend on the machine's load (the iteration cap stays)
-    cfg = cfg.replace(mpc=dataclasses.replace(cfg.mpc, time_budget=0.0))
     x = np.array([15.0, 0.1, 0.05, 0.01, 1.0, 250.3])
     ref = np.tile(x, (cfg.mpc.horizon, 1))
     ref[:, 4] = 0.75 * np.arange(cfg.mpc.horizon)
@@ -195,3 +192,25 @@ def test_status_classes_are_counted_in_commands_and_sim_metrics():
     c2 = core.compute(50_000_000, bad, wp)
     assert c1.status_class in ("solved", "inaccurate") and c2.status_class == "refused"
     assert c2.counts["refused"] == 1 and c2.counts[c1.status_class] == 1
+
+
+@pytest.mark.parametrize("formulation", ["lpv", "nmpc"])
+def test_time_budget_is_enforced_inside_osqp_in_real_time_mode(formulation):
+    """A budget far below what the QP needs: OSQP stops at its time limit, the step uses the
+    best iterate (class 'budget', within the hard limits, finite); without realtime the same
+    setting does not act (deterministic offline runs)."""
+    cfg = default_controller_config().replace(formulation=formulation)
+    cfg = cfg.replace(mpc=dataclasses.replace(cfg.mpc, time_budget=1e-4, eps_abs=1e-9, eps_rel=1e-9))
+    x = np.array([15.0, 0.0, 0.5, 0.0, 0.0, 20.0])  # 20 m off, 30 deg heading error
+    ref = np.zeros((cfg.mpc.horizon, 6))
+    ref[:, 0] = 15.0
+    ref[:, 4] = 0.75 * np.arange(1, cfg.mpc.horizon + 1)
+    rt, off = MPC(cfg, realtime=True), MPC(cfg)
+    assert rt.budget_s == pytest.approx(5e-6) and off.budget_s == 0.0
+    r = rt.step(x, np.array([0.0, 0.2]), ref)
+    assert r.status_class == "budget" and "time limit" in r.status, r.status
+    assert np.all(np.isfinite(r.u)) and abs(r.u[0]) <= cfg.constraints.ddelta_max + 1e-12
+    assert abs(r.u[1] - 0.2) <= cfg.constraints.daccel_max + 1e-12
+    assert rt.counts["budget"] == 1 and rt.qp_failures == 0
+    r2 = off.step(x, np.array([0.0, 0.2]), ref)
+    assert "time limit" not in r2.status
