@@ -140,19 +140,26 @@ R_NAMES = ("delta", "a")
 WEIGHT_MAX = 1e6
 
 
-def _number_list(name: str, value, n: int, what: str) -> tuple:
-    """``value`` as a tuple of n floats; ParameterError for anything else (a string, a scalar,
-    null, a mapping, bytes, a list of non-numbers)."""
+def _number_list(name: str, value, names: tuple, what: str) -> tuple:
+    """``value`` as a tuple of len(names) floats; ParameterError for anything else (a string, a
+    scalar, null, a mapping, bytes, an element that is not a real number). Range checks (NaN
+    included) are the caller's, per element."""
+    n = len(names)
     if isinstance(value, (np.ndarray, array.array)):  # numpy vectors, rclpy's double[] values
         value = value.tolist()
     if not isinstance(value, (list, tuple)):
         raise ParameterError(f"{name} needs {n} values ({what}), got {type(value).__name__} {_short(value)}")
     if len(value) != n:
         raise ParameterError(f"{name} needs {n} values ({what}), got {len(value)}")
-    for v in value:
-        if not _is_number(v):
-            raise ParameterError(f"{name} needs {n} finite numbers ({what}), got {_short(v)}")
-    return tuple(float(v) for v in value)
+    out = []
+    for label, v in zip(names, value):
+        try:
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise TypeError
+            out.append(float(v))
+        except (TypeError, OverflowError):
+            raise ParameterError(f"{name}[{label}] must be a finite number, got {_short(v)}") from None
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -162,8 +169,8 @@ class Weights:
     r: tuple = (0.297, 0.846)
 
     def __post_init__(self):
-        q = _number_list("q_diag", self.q, 6, "Vx, Vy, psi, psidot, X, Y")
-        r = _number_list("r_diag", self.r, 2, "delta, a")
+        q = _number_list("q_diag", self.q, Q_NAMES, "Vx, Vy, psi, psidot, X, Y")
+        r = _number_list("r_diag", self.r, R_NAMES, "delta, a")
         for n, v in zip(Q_NAMES, q):
             _check_range(f"q_diag[{n}]", v, 0.0, WEIGHT_MAX)
         for n, v in zip(R_NAMES, r):
@@ -175,7 +182,7 @@ class Weights:
 
     @classmethod
     def from_vector(cls, v) -> "Weights":
-        v = _number_list("weight vector", v, 8, "6 Q, 2 R")
+        v = _number_list("weight vector", v, Q_NAMES + R_NAMES, "6 Q, 2 R")
         return cls(q=tuple(v[:6]), r=tuple(v[6:]))
 
     def vector(self) -> np.ndarray:
