@@ -20,6 +20,7 @@ import os
 import pathlib
 import platform
 import tempfile
+import time
 
 import numpy as np
 
@@ -85,20 +86,33 @@ def main():
     print(f"# adversarial inputs, {platform.processor() or platform.machine()}, {os.cpu_count()} cores; "
           f"{cfg.formulation} Np={s.horizon} Nc={s.control_horizon} Ts={s.ts}, max_iter={s.max_iter}, "
           f"{'no time budget (offline)' if args.offline else f'time budget {budget_ms:.1f} ms'}")
-    print("| case | steps | step median [ms] | step p99 [ms] | step max [ms] | p99 / median | OSQP iterations p99 / max | "
-          "solved | inaccurate | budget | fallback | cross-track max [m] |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("| case | steps | step median [ms] | step p99 [ms] | step max [ms] | p99 / median | CPU p99 / max [ms] | "
+          "OSQP iterations p99 / max | solved | inaccurate | budget | fallback | cross-track max [m] |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    from lpv_mpc_controller import core as core_mod
+    orig = core_mod.ControllerCore.compute
+    cpu = []
+
+    def timed(self, *a, **k):  # the step's CPU time (thread), which a busy machine does not inflate
+        c0 = time.thread_time()
+        cmd = orig(self, *a, **k)
+        cpu.append(time.thread_time() - c0)
+        return cmd
+    core_mod.ControllerCore.compute = timed
     with tempfile.TemporaryDirectory() as d:
         for name, (ref, x0, duration) in cases(pathlib.Path(d)).items():
             if name not in args.cases.split(","):
                 continue
             for _ in range(args.repeat):
+                cpu.clear()
                 r = simulate(ref, cfg, duration=duration, x0=x0, realtime=not args.offline)
                 ms = r.step_s * 1e3
+                cms = np.array(cpu[:len(ms)]) * 1e3
                 c = r.class_counts()
                 med, p99 = np.median(ms), np.percentile(ms, 99)
                 note = f" (stopped: {r.aborted.split(':')[0]})" if r.aborted else ""
                 print(f"| {name}{note} | {len(ms)} | {med:.3f} | {p99:.3f} | {ms.max():.3f} | {p99 / med:.1f} | "
+                      f"{np.percentile(cms, 99):.2f} / {cms.max():.2f} | "
                       f"{np.percentile(r.qp_iter, 99):.0f} / {r.qp_iter.max()} | {c['qp_solved']} | "
                       f"{c['qp_inaccurate']} | {c['qp_budget']} | {c['qp_fallback']} | "
                       f"{r.metrics.get('cross_track_max_m', float('nan')):.3f} |", flush=True)

@@ -45,6 +45,9 @@ _BUDGET = {_S.OSQP_MAX_ITER_REACHED, _S.OSQP_TIME_LIMIT_REACHED}  # ran out: the
 # status classes of a step (MPCResult.status_class; counted in MPC.counts)
 SOLVED, INACCURATE, BUDGET, FALLBACK = "solved", "inaccurate", "budget", "fallback"
 STATUS_CLASSES = (SOLVED, INACCURATE, BUDGET, FALLBACK)
+# OSQP status value -> class (one dict lookup per step; any other status is a failure)
+_CLASS_OF = {int(_S.OSQP_SOLVED): SOLVED, int(_S.OSQP_SOLVED_INACCURATE): INACCURATE,
+             **{int(v): BUDGET for v in _BUDGET}}
 INF = 1e30  # OSQP_INFTY
 NO_TIME_LIMIT = 1e10  # OSQP's own default time_limit (it refuses 0)
 I6 = np.eye(6)
@@ -516,9 +519,7 @@ class MPC:
         """The result of a step from the QP solution z: solved, solved inaccurate, or (time budget or
         iteration cap exhausted) the last iterate clipped to the hard limits; the fallback plan
         when the QP failed or its solution is not finite."""
-        sv = info.status_val
-        cls = SOLVED if sv == _S.OSQP_SOLVED else INACCURATE if sv == _S.OSQP_SOLVED_INACCURATE else \
-            BUDGET if sv in _BUDGET else FALLBACK
+        cls = _CLASS_OF.get(info.status_val, FALLBACK)
         if cls is BUDGET and z is not None:
             z = np.array(z)
             np.clip(z[:self.nd], -1.0, 1.0, out=z[:self.nd])  # |du| <= du_max (hard)
