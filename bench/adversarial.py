@@ -86,7 +86,7 @@ def main():
     print(f"# adversarial inputs, {platform.processor() or platform.machine()}, {os.cpu_count()} cores; "
           f"{cfg.formulation} Np={s.horizon} Nc={s.control_horizon} Ts={s.ts}, max_iter={s.max_iter}, "
           f"{'no time budget (offline)' if args.offline else f'time budget {budget_ms:.1f} ms'}")
-    print("| case | steps | step median [ms] | step p99 [ms] | step max [ms] | p99 / median | CPU p99 / max [ms] | "
+    print("| case | steps | step median [ms] | step p99 [ms] | step max [ms] | p99 / median | CPU median / p99 / max [ms] | "
           "OSQP iterations p99 / max | solved | inaccurate | budget | fallback | cross-track max [m] |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     from lpv_mpc_controller import core as core_mod
@@ -112,7 +112,7 @@ def main():
                 med, p99 = np.median(ms), np.percentile(ms, 99)
                 note = f" (stopped: {r.aborted.split(':')[0]})" if r.aborted else ""
                 print(f"| {name}{note} | {len(ms)} | {med:.3f} | {p99:.3f} | {ms.max():.3f} | {p99 / med:.1f} | "
-                      f"{np.percentile(cms, 99):.2f} / {cms.max():.2f} | "
+                      f"{np.median(cms):.2f} / {np.percentile(cms, 99):.2f} / {cms.max():.2f} | "
                       f"{np.percentile(r.qp_iter, 99):.0f} / {r.qp_iter.max()} | {c['qp_solved']} | "
                       f"{c['qp_inaccurate']} | {c['qp_budget']} | {c['qp_fallback']} | "
                       f"{r.metrics.get('cross_track_max_m', float('nan')):.3f} |", flush=True)
