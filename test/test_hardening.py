@@ -214,3 +214,19 @@ def test_time_budget_is_enforced_inside_osqp_in_real_time_mode(formulation):
     assert rt.counts["budget"] == 1 and rt.qp_failures == 0
     r2 = off.step(x, np.array([0.0, 0.2]), ref)
     assert "time limit" not in r2.status
+
+
+def test_new_parameters_are_declared_ros_parameters_with_ranges():
+    """domain_* and time_budget come from the RANGES dicts, so the node declares them with their
+    ranges (ros_params.controller_specs) and the shipped YAML carries them."""
+    from lpv_mpc_av import ros_params as RP
+    from lpv_mpc_av.params import config_path, load_ros_params
+    specs = {s.name: s for s in RP.controller_specs()}
+    shipped = load_ros_params(config_path("controller.yaml"), "controller")
+    for name, (lo, hi) in {"domain_vx_max": (0.2, 1000.0), "domain_vy_max": (0.01, 1000.0),
+                           "domain_yaw_rate_max": (0.01, 100.0), "domain_position_max": (1.0, 1e9),
+                           "time_budget": (0.0, 100.0)}.items():
+        s = specs[name]
+        assert (s.lo, s.hi) == (lo, hi) and s.read_only and s.kind == "double", s
+        assert name in shipped
+    assert default_controller_config().mpc.max_iter == 2000
