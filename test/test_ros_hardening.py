@@ -4,7 +4,8 @@
   states after it get OK commands equal to an offline ControllerCore fed the same messages,
   and (after a short recovery) to one that never saw it;
 - a zero quaternion gives an ERROR naming it; a 24-byte Path claiming 0xFFFFFFFF poses is logged
-  and ignored, the node keeps running and answering.
+  and ignored; malformed Odometry bytes (a string length far beyond the message, a truncated
+  message) are dropped by rmw's deserializer; the node keeps running and answering.
 """
 import dataclasses
 import math
@@ -100,6 +101,20 @@ def test_zero_quaternion_and_a_huge_path_count_over_dds(tmp_path):
             (0xFFFFFFFF).to_bytes(4, "little")
         probe.path_pub.publish(raw)
         assert wait_for(lambda: "claims 4294967295 poses" in ctl.log_text(), 10.0), ctl.log_text()
+        assert ctl.popen.poll() is None, ctl.log_text()
+        # a malformed Odometry (a string length far beyond the bytes present; truncated)
+        good = bytearray(__import__("rclpy.serialization", fromlist=["x"]).serialize_message(
+            C.state_msg(3 * TS, on_path_state(3 * TS, 0))))
+        good[16:20] = (0xFFFFFFFF).to_bytes(4, "little")  # header.frame_id length
+        from nav_msgs.msg import Odometry
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        seen = []  # a raw listener confirms the bad bytes really went over DDS
+        probe.node.create_subscription(Odometry, C.STATE, seen.append,
+                                       QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True)
+        assert wait_for(lambda: probe.state_pub.get_subscription_count() >= 2, 10.0)
+        probe.state_pub.publish(bytes(good))
+        probe.state_pub.publish(bytes(good[:30]))
+        assert wait_for(lambda: sum(1 for b in seen if bytes(b)[16:20] == b"\xff" * 4) >= 2, 10.0), seen
         assert ctl.popen.poll() is None, ctl.log_text()
         # still answering (with the previous, good path)
         t = 3 * TS
