@@ -50,6 +50,9 @@ _CLASS_OF = {int(_S.OSQP_SOLVED): SOLVED, int(_S.OSQP_SOLVED_INACCURATE): INACCU
              **{int(v): BUDGET for v in _BUDGET}}
 INF = 1e30  # OSQP_INFTY
 NO_TIME_LIMIT = 1e10  # OSQP's own default time_limit (it refuses 0)
+# a QP stopped by the time budget after fewer ADMM iterations than this (one adaptive-rho
+# interval) is answered by the shifted previous plan, not by its barely started iterate
+MIN_ITERATE_ITERS = 25
 I6 = np.eye(6)
 
 
@@ -520,7 +523,9 @@ class MPC:
         iteration cap exhausted) the last iterate clipped to the hard limits; the fallback plan
         when the QP failed or its solution is not finite."""
         cls = _CLASS_OF.get(info.status_val, FALLBACK)
-        if cls is BUDGET and z is not None:
+        if cls is BUDGET and (z is None or iters < MIN_ITERATE_ITERS):
+            return self._fallback(info, u_prev, t0, iters, solve_s, update_s, n_qp, BUDGET)
+        if cls is BUDGET:
             z = np.array(z)
             np.clip(z[:self.nd], -1.0, 1.0, out=z[:self.nd])  # |du| <= du_max (hard)
         if cls is not FALLBACK and z is not None:
@@ -553,13 +558,16 @@ class MPC:
         np.abs(z[nd:], out=out[-3:])
         return math.isfinite(out.sum())
 
-    def _fallback(self, info, u_prev, t0, iters, solve_s, update_s, n_qp):
+    def _fallback(self, info, u_prev, t0, iters, solve_s, update_s, n_qp, cls=FALLBACK):
         """Documented fallback for a failed QP: the previous plan shifted by one step, clipped to
         the hard input limits; counted in ``qp_failures``. Afterwards the MPC is reset (plan,
-        scheduling, OSQP's duals and rho), so a failed QP cannot influence later steps."""
+        scheduling, OSQP's duals and rho), so a failed QP cannot influence later steps.
+        ``cls=BUDGET``: the same plan for a QP the time budget stopped almost at once (counted as
+        a budget step, not a failure; no reset: the plan and OSQP's state carry on)."""
         N, nd, c = self.N, self.nd, self.c
-        self.qp_failures += 1
-        self.counts[FALLBACK] += 1
+        if cls is FALLBACK:
+            self.qp_failures += 1
+        self.counts[cls] += 1
         du = self.shifted_warm_start().copy()
         u_plan = u_prev + np.cumsum(du, axis=0)[self._hold]
         np.clip(u_plan[:, 0], -c.delta_max, c.delta_max, out=u_plan[:, 0])
@@ -568,9 +576,14 @@ class MPC:
         if not (math.isfinite(u_plan.sum()) and math.isfinite(x_pred.sum())):
             u_plan[:] = u_prev  # nothing usable: hold the previous input (finite: checked by the core)
             x_pred[:] = self.xf[0]
-        self.reset()
-        return MPCResult(u_plan[0].copy(), du, u_plan, x_pred, f"fallback: {info.status}", False, iters, solve_s,
-                         time.perf_counter() - t0, n_qp, update_s, c, np.zeros(3), FALLBACK)
+        if cls is FALLBACK:
+            self.reset()
+            status = f"fallback: {info.status}"
+        else:
+            self.prev_du, self.prev_u_plan, self.prev_x_pred = du, u_plan, x_pred
+            status = f"{info.status} after {iters} iterations: shifted plan"
+        return MPCResult(u_plan[0].copy(), du, u_plan, x_pred, status, cls is not FALLBACK, iters, solve_s,
+                         time.perf_counter() - t0, n_qp, update_s, c, np.zeros(3), cls)
 
     def shifted_warm_start(self):
         """The previous plan's increments shifted by one step (last one zero)."""
