@@ -53,6 +53,7 @@ NO_TIME_LIMIT = 1e10  # OSQP's own default time_limit (it refuses 0)
 # a QP stopped by the time budget after fewer ADMM iterations than this (one adaptive-rho
 # interval) is answered by the shifted previous plan, not by its barely started iterate
 MIN_ITERATE_ITERS = 25
+_TIME_LIMIT = int(_S.OSQP_TIME_LIMIT_REACHED)
 I6 = np.eye(6)
 
 
@@ -523,7 +524,7 @@ class MPC:
         iteration cap exhausted) the last iterate clipped to the hard limits; the fallback plan
         when the QP failed or its solution is not finite."""
         cls = _CLASS_OF.get(info.status_val, FALLBACK)
-        if cls is BUDGET and (z is None or iters < MIN_ITERATE_ITERS):
+        if cls is BUDGET and (z is None or (info.iter < MIN_ITERATE_ITERS and info.status_val == _TIME_LIMIT)):
             return self._fallback(info, u_prev, t0, iters, solve_s, update_s, n_qp, BUDGET)
         if cls is BUDGET:
             z = np.array(z)
