@@ -29,7 +29,7 @@ controller:
     osqp_scaling: 0
     eps_abs: 1.0e-05
     eps_rel: 1.0e-05
-    max_iter: 2000             # iteration cap: 2x the most a converging QP needed on the scenarios (1024)
+    max_iter: 1500             # iteration cap: 1.5x the most a converging QP needed on the scenarios (1024)
     time_budget: 0.5           # real-time mode: per-step time budget, fraction of ts (OSQP time_limit; 0: none)
     osqp_check_termination: 8  # OSQP's default is 25; 8 measured fastest overall (bench/osqp_termination.py)
     nmpc_tol: 1.0e-04

@@ -226,7 +226,7 @@ class MPCSettings:
     osqp_scaling: int = 0
     eps_abs: float = 1e-5
     eps_rel: float = 1e-5
-    max_iter: int = 2000        # 2x the most any converging QP of the scenarios needed (1024): see docs/bad_input.md
+    max_iter: int = 1500        # 1.5x the most any converging QP of the scenarios needed (1024): see docs/bad_input.md
     osqp_check_termination: int = 8  # OSQP's default is 25; 8 measured fastest (bench/osqp_termination.py)
     nmpc_tol: float = 1e-4
     nmpc_max_iter: int = 10

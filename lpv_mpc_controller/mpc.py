@@ -326,8 +326,10 @@ class MPC:
     @staticmethod
     def _osqp_time_limit(budget_s: float) -> float:
         """OSQP's time_limit (it counts the data update with its KKT refactorisation and the
-        solve) for a step budget: 90 % of it, the rest is left to the model, condensing and plan
-        (tens of microseconds)."""
+        solve) for a step budget: 90 % of it; the rest is left to the model, condensing and plan
+        (up to about 1 ms at Np = 30). A tighter share cost tracking on the hard cases (measured:
+        60 % took the figure-eight from 6 m to 21 m cross-track) without helping the wall-clock
+        p99, which preemption dominates on a busy machine."""
         return 0.9 * budget_s if budget_s > 0 else NO_TIME_LIMIT
 
     def reset(self, u_prev=None):

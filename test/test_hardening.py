@@ -207,6 +207,7 @@ def test_time_budget_is_enforced_inside_osqp_in_real_time_mode(formulation):
     ref[:, 4] = 0.75 * np.arange(1, cfg.mpc.horizon + 1)
     rt, off = MPC(cfg, realtime=True), MPC(cfg)
     assert rt.budget_s == pytest.approx(5e-6) and off.budget_s == 0.0
+    assert rt._qp.ext.get_settings().time_limit == pytest.approx(4.5e-6)
     r = rt.step(x, np.array([0.0, 0.2]), ref)
     assert r.status_class == "budget" and "time limit" in r.status, r.status
     assert np.all(np.isfinite(r.u)) and abs(r.u[0]) <= cfg.constraints.ddelta_max + 1e-12
@@ -229,4 +230,4 @@ def test_new_parameters_are_declared_ros_parameters_with_ranges():
         s = specs[name]
         assert (s.lo, s.hi) == (lo, hi) and s.read_only and s.kind == "double", s
         assert name in shipped
-    assert default_controller_config().mpc.max_iter == 2000
+    assert default_controller_config().mpc.max_iter == 1500
