@@ -7,6 +7,7 @@ same field metadata (``RANGES``), so a value refused here is refused there with 
 """
 from __future__ import annotations
 
+import array
 import dataclasses
 import math
 import os
@@ -58,9 +59,24 @@ def config_path(name: str) -> pathlib.Path:
     raise FileNotFoundError(f"config file {name!r} not found in " + ", ".join(map(str, dirs)))
 
 
+def _is_number(value) -> bool:
+    """A finite real number (int or float, not bool; ints too large for a float are not)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False
+
+
+def _short(value, n: int = 60) -> str:
+    r = repr(value)
+    return r if len(r) <= n else r[:n] + "..."
+
+
 def _check_range(name: str, value: float, lo: float, hi: float, lo_open=False, hi_open=False):
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-        raise ParameterError(f"{name} must be a finite number, got {value!r}")
+    if not _is_number(value):
+        raise ParameterError(f"{name} must be a finite number, got {_short(value)}")
     if (value <= lo if lo_open else value < lo) or (value >= hi if hi_open else value > hi):
         lb = "(" if lo_open else "["
         ub = ")" if hi_open else "]"
@@ -110,6 +126,13 @@ CONSTRAINT_RANGES = {
     "vx_min": (0.1, 100.0, "minimum longitudinal speed Vx [m/s]"),
     "vx_max": (0.2, 200.0, "maximum longitudinal speed Vx [m/s]"),
     "vy_ratio": (0.0, 1.0, "lateral speed bound |Vy| <= vy_ratio * Vx [-]"),
+    # the state domain: a measured state (or a reference) outside it is refused (ERROR, safe
+    # command) before it reaches the MPC; these are plausibility bounds, not control limits
+    "domain_vx_max": (0.2, 1000.0, "largest |Vx| accepted in a measured state or asked by a reference [m/s]"),
+    "domain_vy_max": (0.01, 1000.0, "largest |Vy| accepted in a measured state [m/s]"),
+    "domain_yaw_rate_max": (0.01, 100.0, "largest |yaw rate| accepted in a measured state or asked by a "
+                            "reference [rad/s]"),
+    "domain_position_max": (1.0, 1e9, "largest |X|, |Y| accepted in a measured state or a path pose [m]"),
 }
 
 
@@ -124,16 +147,44 @@ class Constraints:
     vx_min: float = 1.0
     vx_max: float = 30.0
     vy_ratio: float = 0.1
+    domain_vx_max: float = 60.0
+    domain_vy_max: float = 20.0
+    domain_yaw_rate_max: float = 5.0
+    domain_position_max: float = 1e7
 
     def __post_init__(self):
         _check_ranges(self, CONSTRAINT_RANGES)
         if self.vx_min >= self.vx_max:
             raise ParameterError(f"vx_min ({self.vx_min}) must be below vx_max ({self.vx_max})")
+        if self.domain_vx_max <= self.vx_min:
+            raise ParameterError(f"domain_vx_max ({self.domain_vx_max}) must be above vx_min ({self.vx_min})")
 
 
 Q_NAMES = ("Vx", "Vy", "psi", "psidot", "X", "Y")
 R_NAMES = ("delta", "a")
 WEIGHT_MAX = 1e6
+
+
+def _number_list(name: str, value, names: tuple, what: str) -> tuple:
+    """``value`` as a tuple of len(names) floats; ParameterError for anything else (a string, a
+    scalar, null, a mapping, bytes, an element that is not a real number). Range checks (NaN
+    included) are the caller's, per element."""
+    n = len(names)
+    if isinstance(value, (np.ndarray, array.array)):  # numpy vectors, rclpy's double[] values
+        value = value.tolist()
+    if not isinstance(value, (list, tuple)):
+        raise ParameterError(f"{name} needs {n} values ({what}), got {type(value).__name__} {_short(value)}")
+    if len(value) != n:
+        raise ParameterError(f"{name} needs {n} values ({what}), got {len(value)}")
+    out = []
+    for label, v in zip(names, value):
+        try:
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise TypeError
+            out.append(float(v))
+        except (TypeError, OverflowError):
+            raise ParameterError(f"{name}[{label}] must be a finite number, got {_short(v)}") from None
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -143,12 +194,8 @@ class Weights:
     r: tuple = (0.297, 0.846)
 
     def __post_init__(self):
-        q = tuple(float(v) for v in self.q)
-        r = tuple(float(v) for v in self.r)
-        if len(q) != 6:
-            raise ParameterError(f"q_diag needs 6 values (Vx, Vy, psi, psidot, X, Y), got {len(q)}")
-        if len(r) != 2:
-            raise ParameterError(f"r_diag needs 2 values (delta, a), got {len(r)}")
+        q = _number_list("q_diag", self.q, Q_NAMES, "Vx, Vy, psi, psidot, X, Y")
+        r = _number_list("r_diag", self.r, R_NAMES, "delta, a")
         for n, v in zip(Q_NAMES, q):
             _check_range(f"q_diag[{n}]", v, 0.0, WEIGHT_MAX)
         for n, v in zip(R_NAMES, r):
@@ -160,9 +207,7 @@ class Weights:
 
     @classmethod
     def from_vector(cls, v) -> "Weights":
-        v = [float(x) for x in v]
-        if len(v) != 8:
-            raise ParameterError(f"a weight vector has 8 entries (6 Q, 2 R), got {len(v)}")
+        v = _number_list("weight vector", v, Q_NAMES + R_NAMES, "6 Q, 2 R")
         return cls(q=tuple(v[:6]), r=tuple(v[6:]))
 
     def vector(self) -> np.ndarray:
@@ -194,6 +239,8 @@ MPC_RANGES = {
     "terminal_weight": (0.0, 1e4, "multiplier of Q on the last predicted state"),
     "actuation_delay": (0.0, 2.0, "actuation delay the controller compensates [s]: it predicts the state "
                         "over the delay with the commands already sent, then plans from there (0 = off)"),
+    "time_budget": (0.0, 100.0, "real-time mode: per-step time budget as a fraction of Ts, enforced inside "
+                    "OSQP (its time_limit; 0: none); on expiry the best iterate is used"),
 }
 
 
@@ -207,12 +254,13 @@ class MPCSettings:
     osqp_scaling: int = 0
     eps_abs: float = 1e-5
     eps_rel: float = 1e-5
-    max_iter: int = 4000
+    max_iter: int = 1500        # 1.5x the most any converging QP of the scenarios needed (1024): see docs/bad_input.md
     osqp_check_termination: int = 8  # OSQP's default is 25; 8 measured fastest (bench/osqp_termination.py)
     nmpc_tol: float = 1e-4
     nmpc_max_iter: int = 10
     terminal_weight: float = 1.0
     actuation_delay: float = 0.0  # [s]; lpv_mpc_controller/delay.py
+    time_budget: float = 0.5  # fraction of Ts, real-time mode only
 
     def __post_init__(self):
         _check_ranges(self, MPC_RANGES)
@@ -279,15 +327,37 @@ class ControllerConfig:
     odometry_twist: str = "auto"  # Vy / yaw rate of the odometry: auto | measured | estimated
 
     def __post_init__(self):
-        if self.formulation not in CONTROLLERS:
+        if not isinstance(self.formulation, str) or self.formulation not in CONTROLLERS:
             raise ParameterError(
-                f"controller {self.formulation!r} is not one of {', '.join(CONTROLLERS)}")
+                f"controller {_short(self.formulation)} is not one of {', '.join(CONTROLLERS)}")
         if self.odometry_twist not in ODOMETRY_TWIST:
             raise ParameterError(
                 f"odometry_twist {self.odometry_twist!r} is not one of {', '.join(ODOMETRY_TWIST)}")
 
     def replace(self, **kw) -> "ControllerConfig":
         return dataclasses.replace(self, **kw)
+
+
+_YAML_ERRORS = (yaml.YAMLError, ValueError, TypeError, OverflowError, RecursionError)  # what safe_load may raise
+
+
+def _read_yaml(path: pathlib.Path, what: str):
+    """The YAML document of a text file; ParameterError (naming the file) for anything unreadable:
+    a missing file, a directory, binary or non-UTF-8 bytes, bad YAML (PyYAML also raises ValueError
+    on an impossible date, RecursionError on deep nesting)."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ParameterError(f"cannot read {what} {path}: not a UTF-8 text file") from None
+    except OSError as exc:
+        raise ParameterError(f"cannot read {what} {path}: {exc.strerror or exc}") from None
+    if "\x00" in text:
+        raise ParameterError(f"cannot read {what} {path}: binary data (NUL bytes)")
+    try:
+        return yaml.safe_load(text)
+    except _YAML_ERRORS as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ParameterError(f"cannot read {what} {path}: {first}") from None
 
 
 def _from_mapping(cls, data: dict, where: str):
@@ -326,10 +396,7 @@ def load_ros_params(path, node_name: str | None = None, namespace: str | None = 
     wildcards; see :func:`ros_params_key_matches`), later sections overriding earlier ones as in
     ROS. Without ``node_name`` the file must have exactly one section."""
     path = pathlib.Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ParameterError(f"cannot read parameter file {path}: {exc}") from None
+    data = _read_yaml(path, "parameter file")
     if not isinstance(data, dict) or not data:
         raise ParameterError(f"{path}: expected '/**: ros__parameters: ...' or 'node_name: ros__parameters: ...'")
     if node_name is None:
@@ -353,13 +420,16 @@ def load_ros_params(path, node_name: str | None = None, namespace: str | None = 
         if not isinstance(p, dict):
             raise ParameterError(f"{path}: '{key}' has no ros__parameters mapping")
         params.update(p)
+    bad = [k for k in params if not isinstance(k, str)]
+    if bad:
+        raise ParameterError(f"{path}: parameter names must be strings, got {_short(bad[0])}")
     return params
 
 
 def weights_from_params(params: dict, where: str = "weights") -> Weights:
     if "q_diag" not in params or "r_diag" not in params:
         raise ParameterError(f"{where}: needs q_diag (6 values) and r_diag (2 values)")
-    return Weights(q=tuple(params["q_diag"]), r=tuple(params["r_diag"]))
+    return Weights(q=params["q_diag"], r=params["r_diag"])
 
 
 def load_weights(spec: str, scenario: str | None = None) -> Weights:
@@ -371,10 +441,7 @@ def load_weights(spec: str, scenario: str | None = None) -> Weights:
     p = pathlib.Path(spec)
     if not p.exists():
         raise ParameterError(f"weights {spec!r}: not 'thesis', a scenario name, or an existing YAML file")
-    try:
-        data = yaml.safe_load(p.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ParameterError(f"cannot read weights file {p}: {exc}") from None
+    data = _read_yaml(p, "weights file") or {}
     named = isinstance(data, dict) and any(ros_params_key_matches(k, "controller") for k in data)
     params = load_ros_params(p, "controller" if named else None)
     return weights_from_params(params, where=str(p))
@@ -388,6 +455,8 @@ PATH_KEYS = {f.name for f in dataclasses.fields(PathSettings)}
 
 def controller_config_from_params(params: dict, where: str = "controller") -> ControllerConfig:
     """Build a ControllerConfig from a flat ``ros__parameters`` mapping (as in config/controller.yaml)."""
+    if not isinstance(params, dict):
+        raise ParameterError(f"{where}: expected a mapping of parameters, got {type(params).__name__}")
     known = MPC_KEYS | CONSTRAINT_KEYS | VEHICLE_KEYS | PATH_KEYS | {"formulation", "q_diag", "r_diag",
                                                                    "odometry_twist"}
     extra = {k for k in params if k not in known}

@@ -18,10 +18,14 @@ from av_plant_sim.vehicle import PlantDomainError
 from lpv_mpc_av import metrics as M
 from lpv_mpc_av.msg_math import NS_PER_S, measure_state
 from lpv_mpc_av.params import ControllerConfig, PlantConfig, VehicleParams
-from lpv_mpc_controller.core import ControllerCore
+from lpv_mpc_controller.core import REFUSED, ControllerCore
+from lpv_mpc_controller.mpc import STATUS_CLASSES
 from reference_publisher.sampling import sample_waypoints
 
 DEFAULT_SUBSTEPS = 4
+# SimResult.status codes: the MPC's status classes, then a refused input (the safe command)
+STEP_CLASSES = STATUS_CLASSES + (REFUSED,)
+_CLASS_CODE = {c: i for i, c in enumerate(STEP_CLASSES)}
 
 
 @dataclass
@@ -39,6 +43,13 @@ class SimResult:
     cfg: ControllerConfig
     aborted: str = ""        # why the run stopped early ("" = ran to the end)
     metrics: dict = field(default_factory=dict)
+    status: np.ndarray | None = None  # (K,) index into STEP_CLASSES: solved, inaccurate, budget, fallback, refused
+
+    def class_counts(self) -> dict:
+        """Steps per class: qp_solved, qp_inaccurate, qp_budget, qp_fallback, refused."""
+        st = np.zeros(0, dtype=int) if self.status is None else self.status
+        n = np.bincount(st, minlength=len(STEP_CLASSES))
+        return {(c if c == REFUSED else "qp_" + c): int(n[i]) for i, c in enumerate(STEP_CLASSES)}
 
     @property
     def qp_failures(self) -> int:
@@ -54,11 +65,13 @@ def reference_waypoints(reference, duration: float, ts_ns: int, horizon: int):
 def simulate(reference, cfg: ControllerConfig, *, duration: float | None = None,
              plant_vehicle: VehicleParams | None = None, substeps: int = DEFAULT_SUBSTEPS, x0=None,
              abort_error_m: float = 100.0, progress=None, compute_metrics: bool = True,
-             plant: PlantConfig | None = None) -> SimResult:
+             plant: PlantConfig | None = None, realtime: bool = False) -> SimResult:
     """Run the closed loop for ``duration`` seconds (default: the scenario's).
 
     ``plant``: which plant (default: the linear-tyre bicycle, the controller's own model);
     ``plant_vehicle``: the bicycle plants' parameters (default: the controller's).
+    ``realtime``: the controller enforces its wall-clock time budget as the real-time node does
+    (results then depend on the machine's load when the budget binds).
     An untimed path (references.UntimedPath) goes to the controller untimed (its speed planned by
     the controller, with the path's explicit target speed, if any, as ``target_speed``)."""
     from av_plant_sim.plants import make_plant
@@ -76,7 +89,7 @@ def simulate(reference, cfg: ControllerConfig, *, duration: float | None = None,
     x0 = reference.initial_state() if x0 is None else np.asarray(x0, dtype=float)
     plant_cfg = plant or PlantConfig()
     plant = make_plant(plant_cfg, plant_vehicle or cfg.vehicle, x0, substeps=substeps)
-    core = ControllerCore(cfg)
+    core = ControllerCore(cfg, realtime=True) if realtime else ControllerCore(cfg)
     states = np.empty((steps + 1, 6))
     states[0] = plant.state
     inputs = np.zeros((steps, 2))
@@ -86,6 +99,7 @@ def simulate(reference, cfg: ControllerConfig, *, duration: float | None = None,
     solved = np.ones(steps, dtype=bool)
     levels = np.zeros(steps, dtype=int)
     slack = np.zeros((steps, 3))
+    status = np.zeros(steps, dtype=int)
     aborted = ""
     k_done = 0
     for k in range(steps):
@@ -93,6 +107,7 @@ def simulate(reference, cfg: ControllerConfig, *, duration: float | None = None,
         cmd = core.compute(t_ns, measure_state(plant.x), wp)
         inputs[k] = cmd.u
         levels[k] = cmd.level
+        status[k] = _CLASS_CODE[cmd.status_class]
         if cmd.result is not None:
             r = cmd.result
             step_s[k], qp_s[k], qp_it[k], solved[k] = r.step_s, r.qp_solve_s, r.qp_iterations, r.solved
@@ -116,10 +131,11 @@ def simulate(reference, cfg: ControllerConfig, *, duration: float | None = None,
     n = k_done
     res = SimResult(t=np.arange(n + 1) * ts, states=states[:n + 1], inputs=inputs[:n], step_s=step_s[:n],
                     qp_solve_s=qp_s[:n], qp_iter=qp_it[:n], solved=solved[:n], levels=levels[:n],
-                    slack=slack[:n], reference=reference, cfg=cfg, aborted=aborted)
+                    slack=slack[:n], reference=reference, cfg=cfg, aborted=aborted, status=status[:n])
     if compute_metrics and n > 0:
         res.metrics = M.evaluate(res.t, res.states, res.inputs, reference, cfg.constraints, cfg.vehicle,
                                  step_s=res.step_s, qp_failures=res.qp_failures)
+        res.metrics.update(res.class_counts())
         res.metrics["aborted"] = aborted
         res.metrics["controller"] = cfg.formulation
         res.metrics["scenario"] = getattr(reference, "name", "path")

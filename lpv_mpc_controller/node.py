@@ -211,7 +211,8 @@ class ControllerNode(rclpy.node.Node):
             self.sim_time = True
         self.p = {k: v[k] for k in RUNTIME_PARAMS}
         warm_up(self.cfg)
-        self.core = ControllerCore(self.cfg, safe_decel=v["safe_decel"])
+        # the wall-clock time budget binds in real time only (lock-step stays deterministic)
+        self.core = ControllerCore(self.cfg, safe_decel=v["safe_decel"], realtime=self.mode == REALTIME)
         self.weights = self.cfg.weights
         s = self.cfg.mpc
         self.ts_ns = s.ts_ns
@@ -822,6 +823,7 @@ class ControllerNode(rclpy.node.Node):
             "step_ms": node_ms, "step_ms_max": self.step_ms_max,
             "qp_iterations": res.qp_iterations if res else 0,
             "qp_status": res.status if res else "none",
+            "qp_class": res.status_class if res else ("refused" if cmd.safe else "none"),
         }
         if res is not None:
             values.update({f"active_{k}": val for k, val in res.active.items()})
@@ -834,6 +836,7 @@ class ControllerNode(rclpy.node.Node):
             "internal_errors": n["internal_errors"], "out_of_order": n["out_of_order"],
             "future_states": n["future_states"],
         })
+        values.update({f"count_{k}": val for k, val in (cmd.counts or {}).items()})  # solved, inaccurate, ...
         self.debug_pub.publish(C.diagnostic_array(pub_ns, f"{self.status_name} step", cmd.level, cmd.message,
                                                   values))
         self.event(cmd.level, f"step:{cmd.level}", f"t = {_fmt_s(s.t_ns)}: {cmd.message}" if cmd.level != OK else "ok")
