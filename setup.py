@@ -59,7 +59,7 @@ setup(
     install_requires=[
         "numpy>=1.26",
         "scipy>=1.11",
-        "osqp>=1.0",
+        "osqp>=1.0,<2",  # lpv_mpc_controller/mpc.py calls OSQP 1.x's compiled solver object (test_osqp_api.py)
         "numba>=0.59",  # compiled condensing / QP assembly (lpv_mpc_controller/kernels.py)
         "PyYAML>=6.0",
         "rosbags>=0.10",

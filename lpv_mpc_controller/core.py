@@ -29,7 +29,7 @@ from lpv_mpc_controller.delay import DelayCompensator
 from lpv_mpc_controller.mpc import MPC, MPCResult
 from lpv_mpc_controller.odometry import TwistCompletion
 from reference_publisher.path_following import PathFollower
-from reference_publisher.sampling import (EXTRAPOLATED, IN_PAST, STARTS_LATER, WaypointError,
+from reference_publisher.sampling import (EXTRAPOLATED, IN_PAST, STARTS_LATER, TIMED, WaypointError,
                                           Waypoints, horizon_reference)
 
 OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
@@ -118,6 +118,14 @@ class ControllerCore:
             return f"psi = {psi:.3g} rad is outside the state domain (|psi| <= {PSI_MAX:g} rad)"
         return ""
 
+    def reference_domain_problem(self, ref) -> str:
+        """Why the horizon reference asks for a speed or yaw rate outside the model's domain ("" if not)."""
+        v_ref, r_ref = float(np.max(np.abs(ref[:, 0]))), float(np.max(np.abs(ref[:, 3])))
+        if v_ref <= self._domain[0] and r_ref <= self._domain[2]:
+            return ""
+        return (f"reference path rejected: it asks for {v_ref:.3g} m/s and {r_ref:.3g} rad/s, outside the "
+                f"model's domain (domain_vx_max {self._domain[0]:g} m/s, domain_yaw_rate_max {self._domain[2]:g} rad/s)")
+
     def compute(self, t_ns: int, x_meas, waypoints: Waypoints | None) -> Command:
         """One control step at time ``t_ns`` (the state's stamp) from the measured state
         [Vx, Vy, psi, psidot, X, Y] and the reference waypoints."""
@@ -165,19 +173,21 @@ class ControllerCore:
             x = self.delay.predict(t_ns, x)
             t_plan = int(t_ns) + self.delay.delay_ns
         try:
+            (ref, flag), note = horizon_reference(waypoints, t_plan, s.ts_ns, s.horizon, x[2]), ""
+            if waypoints.kind == TIMED and not flag & IN_PAST:
+                # a timed path that asks for more than the model's domain is refused, not followed
+                problem = self.reference_domain_problem(ref)
+                if problem:
+                    return self.safe_command(problem)
             if self.paths.handles(waypoints):  # untimed / infeasible timed: planned from the geometry
                 ref, flag, note = self.paths.horizon_reference(waypoints, x, x[2])
-            else:
-                (ref, flag), note = horizon_reference(waypoints, t_plan, s.ts_ns, s.horizon, x[2]), ""
         except WaypointError as exc:
             return self.safe_command(f"reference path rejected: {exc}")
         if flag & IN_PAST:
             return self.safe_command("reference path lies entirely in the past")
-        v_ref, r_ref = float(np.max(np.abs(ref[:, 0]))), float(np.max(np.abs(ref[:, 3])))
-        if not (v_ref <= self._domain[0] and r_ref <= self._domain[2]):
-            return self.safe_command(
-                f"reference path rejected: it asks for {v_ref:.3g} m/s and {r_ref:.3g} rad/s, outside the "
-                f"model's domain (domain_vx_max {self._domain[0]:g} m/s, domain_yaw_rate_max {self._domain[2]:g} rad/s)")
+        problem = self.reference_domain_problem(ref)
+        if problem:
+            return self.safe_command(problem)
         level, message = OK, "ok"
         if flag & (EXTRAPOLATED | STARTS_LATER):
             level, message = WARN, ("reference path does not cover the horizon: extended along its last segment"
@@ -195,11 +205,14 @@ class ControllerCore:
             self.mpc.reset()
             return self.safe_command(f"the MPC returned a non-finite command ({res.status})")
         cls = res.status_class
+        qp_note = ""
         if cls == "fallback":
-            level, message = WARN, f"QP failed ({res.status}); applied the shifted previous plan"
+            qp_note = f"QP failed ({res.status}); applied the shifted previous plan"
         elif cls == "budget":
-            level, message = WARN, (f"QP out of its time budget or iteration cap ({res.status}, "
-                                    f"{res.qp_iterations} iterations); applied the best iterate")
+            qp_note = (f"QP out of its time budget or iteration cap ({res.status}, "
+                       f"{res.qp_iterations} iterations); applied the best iterate")
+        if qp_note:  # both said when the reference had a warning of its own
+            level, message = WARN, (qp_note if level == OK else f"{message}; {qp_note}")
         self.psi_cont = psi
         self.last_stamp_ns = int(t_ns)
         self.u_prev = res.u.copy()
