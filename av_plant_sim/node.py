@@ -259,7 +259,7 @@ class PlantNode(Node):
             self.clock_pub.publish(C.clock_msg(self.origin_ns))  # sim-time nodes get t0 at once
             self.create_timer(0.02, self.lockstep_tick, clock=self.steady)
             self.get_logger().info(
-                f"lockstep: {self.reference.name}, {self.steps} steps of {self.ts:g} s ({self.duration:g} s) "
+                f"lockstep: {self.plant_cfg.label()}, {self.reference.name}, {self.steps} steps of {self.ts:g} s ({self.duration:g} s) "
                 f"from t0 = {self.origin_ns / NS_PER_S:.3f} s, x0 = {[round(e, 4) for e in self.plant.x]}; "
                 f"holding at t0 until the first command on {self.resolve_topic_name(C.COMMAND)}")
         else:
@@ -275,7 +275,7 @@ class PlantNode(Node):
             self.create_timer(1.0 / v["integration_rate"], self.integrate)
             self.create_timer(1.0 / v["publish_rate"], self.publish_realtime)
             self.get_logger().info(
-                f"realtime: {self.reference.name}, {self.duration:g} s from the first command, integrating at "
+                f"realtime: {self.plant_cfg.label()}, {self.reference.name}, {self.duration:g} s from the first command, integrating at "
                 f"{v['integration_rate']:g} Hz, publishing at {v['publish_rate']:g} Hz; holding at the initial "
                 f"state until the first command on {self.resolve_topic_name(C.COMMAND)}")
         self.add_on_set_parameters_callback(self._on_set_parameters)

@@ -105,7 +105,9 @@ class FullPathListener(SpinningNode):
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.got = threading.Event()
         self.poses = 0
-        self.node.create_subscription(Path, "/reference/full_path", self._on_path, latched)
+        # a reference node alone streams its windows anchored at the current time (the full path
+        # follows once a plant has fixed t0 on vehicle/start)
+        self.node.create_subscription(Path, "/reference/path", self._on_path, latched)
 
     def _on_path(self, msg):
         self.poses = len(msg.poses)
@@ -119,8 +121,8 @@ def test_node_from_install_starts_publishes_and_stays_on_loopback(workspace, tmp
     node = procs.start("reference", ["bash", "-c", script], env=env, log_dir=tmp_path, timeout_s=120, cwd=str(ws))
     listener = FullPathListener("colcon_probe", dom)
     try:
-        assert listener.got.wait(60), "no /reference/full_path from the installed node:\n" + node.log_text()
-        assert listener.poses > 100
+        assert listener.got.wait(60), "no /reference/path from the installed node:\n" + node.log_text()
+        assert listener.poses > 50  # a 4 s window of 0.05 s waypoints
         deadline = time.monotonic() + 30
         while "waypoints every" not in node.log_text() and time.monotonic() < deadline:
             time.sleep(0.1)

@@ -87,6 +87,8 @@ class CommandProbe(SpinningNode):
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.state_pub = self.node.create_publisher(Odometry, C.STATE, deep)
         self.path_pub = self.node.create_publisher(Path, C.REFERENCE, latched)
+        from rosgraph_msgs.msg import Clock
+        self.clock_pub = self.node.create_publisher(Clock, "/clock", QoSProfile(depth=1))
         self.lock = threading.Lock()
         self.received = []   # (receive time ns, message)
         self.node.create_subscription(K.message_class(self.command_type), C.COMMAND, self._on_command, deep)
@@ -94,6 +96,10 @@ class CommandProbe(SpinningNode):
     def _on_command(self, m):
         with self.lock:
             self.received.append((time.time_ns(), m))
+
+    def publish_clock(self, t_ns: int) -> None:
+        """/clock = t_ns: a lock-step controller holds the states stamped after its clock (docs/controller_node.md)."""
+        self.clock_pub.publish(C.clock_msg(t_ns))
 
     def connected(self) -> bool:
         return (self.state_pub.get_subscription_count() >= 1 and self.path_pub.get_subscription_count() >= 1
@@ -178,6 +184,7 @@ def test_lockstep_controller_sends_the_planned_values(tmp_path, command_type):
             pc = K.PlannedCommand(t, CFG.mpc.ts, delta=cmd.u[0], accel=accel,
                                   delta_rate=(res.u_plan[1, 0] - res.u_plan[0, 0]) / CFG.mpc.ts,
                                   speed=res.x_pred[1, 0])
+            probe.publish_clock(t)
             probe.state_pub.publish(state)
             _recv, m = probe.answer(t)
             (_check_ackermann if command_type == K.ACKERMANN else _check_autoware)(m, pc)

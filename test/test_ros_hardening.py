@@ -27,7 +27,8 @@ GOOD = 150
 def test_bad_state_over_dds_is_refused_and_changes_nothing_later(tmp_path):
     dom = domain(7)
     ctl = start_node("controller", ["-p", "mode:=lockstep", "-p", "use_sim_time:=true", "-p", "horizon:=10",
-                                    "-p", "control_horizon:=10", "-p", "lockstep_wait:=60.0"], dom, tmp_path)
+                                    "-p", "control_horizon:=10", "-p", "lockstep_wait:=60.0",
+                                    "-p", "odometry_twist:=measured"], dom, tmp_path)
     probe = Probe(dom)
     try:
         assert wait_for(probe.connected, 20.0), ctl.log_text()
@@ -35,7 +36,10 @@ def test_bad_state_over_dds_is_refused_and_changes_nothing_later(tmp_path):
         probe.publish_path(*path)
         # the offline twin: the same configuration, the same messages as the node decodes them
         cfg = default_controller_config()
-        cfg = cfg.replace(mpc=dataclasses.replace(cfg.mpc, horizon=10, control_horizon=10))
+        # the states below have Vy = yaw rate = 0 exactly: taken as measured (odometry_twist auto
+        # would complete them from the MPC's own prediction, a history of its own)
+        cfg = cfg.replace(mpc=dataclasses.replace(cfg.mpc, horizon=10, control_horizon=10),
+                          odometry_twist="measured")
         twin, clean = ControllerCore(cfg), ControllerCore(cfg)
         wp = C.waypoints_from_path(C.path_msg(*path))
         sent = []
@@ -43,6 +47,7 @@ def test_bad_state_over_dds_is_refused_and_changes_nothing_later(tmp_path):
         def send(k, x=None, msg=None):
             t = k * TS
             m = msg if msg is not None else C.state_msg(t, x if x is not None else wobble(k, t))
+            probe.publish_clock(t)  # lock-step: the controller holds states ahead of its clock
             probe.state_pub.publish(m)
             sent.append((t, C.state_from_msg(m)[1]))
             return probe.answer(t, timeout=10.0)
@@ -86,10 +91,12 @@ def test_zero_quaternion_and_a_huge_path_count_over_dds(tmp_path):
         assert wait_for(probe.connected, 20.0), ctl.log_text()
         probe.publish_path(*straight_path(0, 30 * NS_PER_S, origin_ns=0))
         t = 1 * TS
+        probe.publish_clock(t)
         probe.publish_state(t, on_path_state(t, 0))
         assert probe.answer(t, timeout=10.0)[1][0] == 0
         # a zero orientation quaternion
         t = 2 * TS
+        probe.publish_clock(t)
         m = C.state_msg(t, on_path_state(t, 0))
         q = m.pose.pose.orientation
         q.x = q.y = q.z = q.w = 0.0
@@ -105,7 +112,7 @@ def test_zero_quaternion_and_a_huge_path_count_over_dds(tmp_path):
         # a malformed Odometry (a string length far beyond the bytes present; truncated)
         good = bytearray(__import__("rclpy.serialization", fromlist=["x"]).serialize_message(
             C.state_msg(3 * TS, on_path_state(3 * TS, 0))))
-        good[16:20] = (0xFFFFFFFF).to_bytes(4, "little")  # header.frame_id length
+        good[12:16] = (0xFFFFFFFF).to_bytes(4, "little")  # header.frame_id length (after the stamp)
         from nav_msgs.msg import Odometry
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         seen = []  # a raw listener confirms the bad bytes really went over DDS
@@ -114,12 +121,14 @@ def test_zero_quaternion_and_a_huge_path_count_over_dds(tmp_path):
         assert wait_for(lambda: probe.state_pub.get_subscription_count() >= 2, 10.0)
         probe.state_pub.publish(bytes(good))
         probe.state_pub.publish(bytes(good[:30]))
-        assert wait_for(lambda: sum(1 for b in seen if bytes(b)[16:20] == b"\xff" * 4) >= 2, 10.0), seen
+        assert wait_for(lambda: sum(1 for b in seen if bytes(b)[12:16] == b"\xff" * 4) >= 2, 10.0), seen
         assert ctl.popen.poll() is None, ctl.log_text()
         # still answering (with the previous, good path)
-        t = 3 * TS
+        t = 4 * TS  # a new stamp (the bad messages carried 3 TS)
+        probe.publish_clock(t)
         probe.publish_state(t, on_path_state(t, 0))
-        assert probe.answer(t, timeout=10.0)[1][0] == 0
+        (_c, (level, msg, _v)) = probe.answer(t, timeout=10.0)
+        assert level == 0, msg
     finally:
         probe.close()
         code = ctl.stop()
