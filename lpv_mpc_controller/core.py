@@ -69,12 +69,14 @@ class ControllerCore:
         self.u_prev = np.array(u0 if u0 is not None else (0.0, p.mu * p.g), dtype=float)
         self.psi_cont = None
         self.last_stamp_ns = None
+        self.last_plan_ns = None  # the time the last plan (mpc.prev_x_pred) starts at
         self.safe_count = 0
         self.steps = 0
-        # actuation delay: plan from the state predicted over the delay (lpv_mpc_controller/delay.py)
-        self.delay = (DelayCompensator(cfg.mpc.actuation_delay, p, self.u_prev,
-                                       vx_floor=cfg.constraints.vx_min * 0.5)
-                      if cfg.mpc.actuation_delay > 0 else None)
+        # the commands sent: the state is predicted over the actuation delay and, when it was
+        # measured before the step time, from its stamp to the step time (lpv_mpc_controller/delay.py)
+        self.delay = DelayCompensator(cfg.mpc.actuation_delay, p, self.u_prev,
+                                      vx_floor=cfg.constraints.vx_min * 0.5)
+        self.last_step_ns = None  # the step time of the last command (= its state's stamp unless older)
         c = cfg.constraints
         self._domain = (c.domain_vx_max, c.domain_vy_max, c.domain_yaw_rate_max, c.domain_position_max,
                         0.5 * c.vx_min)
@@ -126,15 +128,18 @@ class ControllerCore:
         return (f"reference path rejected: it asks for {v_ref:.3g} m/s and {r_ref:.3g} rad/s, outside the "
                 f"model's domain (domain_vx_max {self._domain[0]:g} m/s, domain_yaw_rate_max {self._domain[2]:g} rad/s)")
 
-    def compute(self, t_ns: int, x_meas, waypoints: Waypoints | None) -> Command:
-        """One control step at time ``t_ns`` (the state's stamp) from the measured state
-        [Vx, Vy, psi, psidot, X, Y] and the reference waypoints."""
-        cmd = self._compute(t_ns, x_meas, waypoints)
-        if self.delay is not None and (self.last_stamp_ns is None or int(t_ns) >= self.last_stamp_ns):
-            self.delay.record(t_ns, cmd.u)  # what the actuator will apply from t + delay
+    def compute(self, t_ns: int, x_meas, waypoints: Waypoints | None, now_ns: int | None = None) -> Command:
+        """One control step from the state [Vx, Vy, psi, psidot, X, Y] measured at ``t_ns`` and the
+        reference waypoints. ``now_ns``: the step time when it is later than the state's stamp (a
+        real-time tick with an older state): the state is predicted to it with the commands already
+        sent, and the plan starts there. Default: the state's stamp (lock-step, offline)."""
+        t_step = int(t_ns) if now_ns is None else max(int(t_ns), int(now_ns))
+        cmd = self._compute(t_ns, x_meas, waypoints, t_step)
+        if self.last_step_ns is None or t_step >= self.last_step_ns:
+            self.delay.record(t_step, cmd.u)  # what the actuator applies from t_step + delay
         return cmd
 
-    def _compute(self, t_ns: int, x_meas, waypoints: Waypoints | None) -> Command:
+    def _compute(self, t_ns: int, x_meas, waypoints: Waypoints | None, t_step: int) -> Command:
         try:
             x = np.asarray(x_meas, dtype=float)
         except (TypeError, ValueError):
@@ -150,7 +155,7 @@ class ControllerCore:
         problem = self.domain_problem(x)  # cheap scalar tests; also catches sums that overflow
         if problem:
             return self.safe_command(problem)
-        if self.last_stamp_ns is not None and t_ns <= self.last_stamp_ns:
+        if self.last_stamp_ns is not None and (t_ns < self.last_stamp_ns or t_step <= self.last_step_ns):
             return self.safe_command(
                 f"state stamp {t_ns / NS_PER_S:.3f} s is not after the previous {self.last_stamp_ns / NS_PER_S:.3f} s",
                 level=WARN)
@@ -160,18 +165,17 @@ class ControllerCore:
             waypoints.validate(self._domain[3])
         except WaypointError as exc:
             return self.safe_command(f"reference path rejected: {exc}")
-        x = self.twist.complete(t_ns, x, self.last_stamp_ns, self.mpc.prev_x_pred)
+        x = self.twist.complete(t_ns, x, self.last_plan_ns, self.mpc.prev_x_pred)
         psi = float(x[2])
         if self.psi_cont is not None:
             psi = self.psi_cont + (psi - self.psi_cont + math.pi) % (2 * math.pi) - math.pi
         s = self.cfg.mpc
-        t_plan = t_ns
         x = x.copy()
         x[2] = psi
-        if self.delay is not None:
-            # the command decided now acts from t + delay: plan from the state predicted there
-            x = self.delay.predict(t_ns, x)
-            t_plan = int(t_ns) + self.delay.delay_ns
+        # the command decided now acts from t_step + delay: plan from the state predicted there
+        t_plan = t_step + self.delay.delay_ns
+        if t_plan > t_ns:
+            x = self.delay.predict_to(t_ns, x, t_plan)
         try:
             (ref, flag), note = horizon_reference(waypoints, t_plan, s.ts_ns, s.horizon, x[2]), ""
             if waypoints.kind == TIMED and not flag & IN_PAST:
@@ -194,7 +198,7 @@ class ControllerCore:
                                     if flag & EXTRAPOLATED else "reference path starts after the current time")
         if note:
             level, message = WARN, note
-        if self.delay is not None and not self.delay.last_ok:
+        if t_plan > t_ns and not self.delay.last_ok:
             level, message = WARN, "delay prediction left the model's domain: planned from the measured state"
         if self.cfg.formulation == "lti" and self.mpc.operating_point is None:
             p = self.cfg.vehicle
@@ -215,6 +219,8 @@ class ControllerCore:
             level, message = WARN, (qp_note if level == OK else f"{message}; {qp_note}")
         self.psi_cont = psi
         self.last_stamp_ns = int(t_ns)
+        self.last_step_ns = t_step
+        self.last_plan_ns = t_plan
         self.u_prev = res.u.copy()
         self.steps += 1
         return Command(u=res.u.copy(), level=level, message=message, result=res, ref=ref,

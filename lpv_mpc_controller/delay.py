@@ -1,5 +1,7 @@
 """Actuation-delay compensation: predict the state forward over the delay with the commands
-already sent, then optimise from there (the scheme of Autoware's MPC lateral controller).
+already sent, then optimise from there (the scheme of Autoware's MPC lateral controller). The same
+prediction carries a state measured before the step time (odometry slower than the control rate,
+transport latency) to the step time: :meth:`DelayCompensator.predict_to`.
 
 A command sent at time t reaches the wheels at t + d (``actuation_delay`` d). Whatever the
 controller decides at t can therefore only act from t + d on; what happens in [t, t + d) is
@@ -76,22 +78,28 @@ class DelayCompensator:
             u = self.u0
         return u
 
-    def schedule(self, t_ns: int) -> list[tuple[int, int, tuple]]:
-        """Piecewise-constant applied input over [t, t + delay): (start ns, end ns, u) segments."""
+    def schedule(self, t_ns: int, end_ns: int | None = None) -> list[tuple[int, int, tuple]]:
+        """Piecewise-constant applied input over [t, end) (default end: t + delay): (start ns, end ns,
+        u) segments."""
         t_ns = int(t_ns)
-        end = t_ns + self.delay_ns
+        end = t_ns + self.delay_ns if end_ns is None else int(end_ns)
         cuts = sorted({t_sent + self.delay_ns for t_sent, _ in self.sent if t_ns < t_sent + self.delay_ns < end})
         bounds = [t_ns] + cuts + [end]
         return [(a, b, self.applied(a)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
     def predict(self, t_ns: int, x) -> np.ndarray:
         """The state at t + delay from the state ``x`` measured at ``t_ns``."""
+        return self.predict_to(t_ns, x, int(t_ns) + self.delay_ns)
+
+    def predict_to(self, t_ns: int, x, end_ns: int) -> np.ndarray:
+        """The state at ``end_ns`` from the state ``x`` measured at ``t_ns`` (end >= t), with the
+        commands already sent applied as the actuator applies them (delayed, zero-order hold)."""
         x = np.asarray(x, dtype=float)
-        if self.delay_ns == 0:
+        if int(end_ns) <= int(t_ns):
             self.last_ok = True
             return x.copy()
         xs = tuple(float(v) for v in x)
-        for a, b, u in self.schedule(t_ns):
+        for a, b, u in self.schedule(t_ns, end_ns):
             dt = (b - a) / 1e9
             n = max(1, int(math.ceil(dt / MAX_SUBSTEP_S - 1e-9)))
             xs = rk4_step(xs, u, dt, self.vehicle, n)

@@ -696,11 +696,8 @@ class ControllerNode(rclpy.node.Node):
         s = self.latest
         if s is None or (self.waypoints is None and self.last_cmd is None):
             return  # on_wall_tick names what is missing
-        if s.t_ns == self.last_used:  # no new state since the last step: hold, unless it went stale
-            age = (self.get_clock().now().nanoseconds - s.t_ns) / NS_PER_S
-            if age <= self.p["state_timeout"]:
-                self.n["no_new_state"] += 1
-                return
+        if s.t_ns == self.last_used:  # no new state since the last step: the core predicts it to now
+            self.n["no_new_state"] += 1
         self.step(s, deadline=self.tick0 + (self.tick_n + 1) * period)
 
     # -------------------------------------------------------------- the step
@@ -731,7 +728,9 @@ class ControllerNode(rclpy.node.Node):
         age = (now_ns - s.t_ns) / NS_PER_S
         if self.mode == REALTIME and age > timeout:
             return self.core.safe_command(f"state is {age:.3f} s old (stamp {_fmt_s(s.t_ns)}, timeout {timeout:g} s)")
-        cmd = self.core.compute(s.t_ns, s.x, self.step_path[0])
+        # real time: a state older than this tick (odometry slower than the control rate, latency)
+        # is predicted to the tick with the commands already sent (ControllerCore.compute)
+        cmd = self.core.compute(s.t_ns, s.x, self.step_path[0], now_ns=now_ns if self.mode == REALTIME else None)
         u = np.asarray(cmd.u, dtype=float)
         if u.shape != (2,) or not np.all(np.isfinite(u)):  # never a NaN on the wire
             cmd = self.core.safe_command(f"controller produced a non-finite command {u}")
@@ -754,7 +753,8 @@ class ControllerNode(rclpy.node.Node):
         now_ns = self.get_clock().now().nanoseconds
         started = self.last_cmd is not None
         self.step_path = path if path is not None else (self.waypoints, self.path_frame_id)
-        snapshot = None if started else (self.core.u_prev.copy(), self.core.safe_count)
+        snapshot = None if started else (self.core.u_prev.copy(), self.core.safe_count,
+                                         list(self.core.delay.sent), self.core.last_step_ns)
         try:
             cmd = self._compute(s, now_ns, forced)
         except Exception as exc:  # noqa: BLE001 - any failure of a step: the safe command
@@ -766,7 +766,9 @@ class ControllerNode(rclpy.node.Node):
             except Exception:  # noqa: BLE001
                 cmd = self._emergency(reason)
         if not started and cmd.safe:
-            self.core.u_prev, self.core.safe_count = snapshot
+            self.core.u_prev, self.core.safe_count, sent, self.core.last_step_ns = snapshot
+            self.core.delay.sent.clear()
+            self.core.delay.sent.extend(sent)
             self.set_waiting(f"a usable state and reference ({cmd.message})",
                              s.t_first if self.mode == LOCKSTEP else self.first_state_wall, cmd.level)
             return False

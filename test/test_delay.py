@@ -60,7 +60,7 @@ def test_zero_delay_changes_nothing():
     d = DelayCompensator(0.0, P.VehicleParams(), (0.0, 0.0))
     x = np.array([10.0, 0.1, 0.3, 0.01, 1.0, 2.0])
     np.testing.assert_array_equal(d.predict(0, x), x)
-    assert ControllerCore(P.ControllerConfig()).delay is None
+    assert ControllerCore(P.ControllerConfig()).delay.delay_ns == 0
 
 
 def test_a_prediction_out_of_the_model_domain_falls_back_to_the_measurement():
@@ -105,3 +105,53 @@ def test_compensation_tracks_a_delayed_plant_as_well_as_no_delay():
     compensated = _delayed_loop("lane_change", 0.1, True)["cross_track_max_m"]
     assert compensated <= nominal * 1.05 + 1e-3
     assert late > 5 * compensated
+
+
+def _slow_odometry_loop(scenario: str, every: int, predict: bool) -> dict:
+    """The closed loop with odometry every ``every`` control periods: at the ticks between, the
+    controller has only the last (older) state. ``predict``: it predicts that state to the tick
+    (the real-time node's behaviour); otherwise the last command is held (what the node did before)."""
+    ref = make_reference(scenario)
+    cfg = P.default_controller_config()
+    ts_ns = cfg.mpc.ts_ns
+    wp, steps = reference_waypoints(ref, ref.sim_time, ts_ns, cfg.mpc.horizon)
+    plant = Plant(cfg.vehicle, ref.initial_state(), substeps=4)
+    core = ControllerCore(cfg)
+    xs, us = [plant.state], []
+    odo = (0, measure_state(plant.x))
+    u = core.u_prev.copy()
+    for k in range(steps):
+        if k % every == 0:
+            odo = (k * ts_ns, measure_state(plant.x))
+        if k % every == 0 or predict:
+            u = core.compute(odo[0], odo[1], wp, now_ns=k * ts_ns).u.copy()
+        us.append(u)
+        xs.append(plant.step(u, ts_ns / 1e9))
+        if abs(xs[-1][5] - ref.sample([(k + 1) * ts_ns / 1e9]).y[0]) > 50:
+            break
+    xs = np.array(xs)
+    return M.evaluate(np.arange(len(xs)) * ts_ns / 1e9, xs, np.array(us), ref, cfg.constraints, cfg.vehicle)
+
+
+def test_odometry_at_half_the_control_rate_is_predicted_to_the_tick():
+    """U-shape, shipped default: odometry every second period. Holding the command between
+    states loses the U-turn; predicting the older state to the tick with the commands sent
+    tracks about as the full-rate loop does (0.0102 m)."""
+    nominal = _slow_odometry_loop("u_shape", 1, True)["cross_track_max_m"]
+    predicted = _slow_odometry_loop("u_shape", 2, True)["cross_track_max_m"]
+    held = _slow_odometry_loop("u_shape", 2, False)["cross_track_max_m"]
+    assert predicted < 3 * nominal + 0.02
+    assert held > 10 * predicted
+
+
+def test_a_state_reused_at_a_later_tick_is_answered_not_refused():
+    cfg = P.thesis_preset("ramp")
+    core = ControllerCore(cfg)
+    ref = make_reference("ramp")
+    wp, _ = reference_waypoints(ref, 5.0, cfg.mpc.ts_ns, cfg.mpc.horizon)
+    x0 = ref.initial_state()
+    assert core.compute(0, x0, wp).level == 0
+    again = core.compute(0, x0, wp, now_ns=cfg.mpc.ts_ns)  # the same state, one tick later
+    assert again.level == 0 and not again.safe
+    stale = core.compute(0, x0, wp, now_ns=cfg.mpc.ts_ns)  # same state, same tick: a repeat
+    assert stale.safe
