@@ -154,3 +154,51 @@ def test_identify_command_on_a_bag(tmp_path, excite_run):
     assert cfg.vehicle.cornering_front == pytest.approx(TRUE.cornering_front, rel=1e-3)
     assert cfg.vehicle.inertia_z == pytest.approx(TRUE.inertia_z, rel=1e-3)
     assert main(["identify", str(tmp_path / "missing"), "--out", str(out)]) == 2
+
+
+def _write_run_bag(bag, states, inputs, t0=1_700_000_000 * 10**9, ts_ns=50_000_000):
+    """A bag of a run as the recorder writes it: /vehicle/state (Odometry) and /control/command."""
+    from rclpy.serialization import serialize_message
+
+    from lpv_mpc_av import ros_conv as C
+    from lpv_mpc_av.bag.qos import QosProfile
+    from lpv_mpc_av.bag.writer import BagWriter
+    with BagWriter(bag) as w:
+        w.add_topic("/vehicle/state", "nav_msgs/msg/Odometry", [QosProfile()])
+        w.add_topic("/control/command", "sensor_msgs/msg/JointState", [QosProfile()])
+        for k, x in enumerate(states):
+            t_ns = t0 + k * ts_ns
+            w.write("/vehicle/state", t_ns, serialize_message(C.state_msg(t_ns, x)))
+            if k < len(inputs):
+                w.write("/control/command", t_ns + 1000, _command_cdr(t_ns, inputs[k]))
+
+
+@pytest.mark.parametrize("model, param_set", [("cr-st", "2"), ("cr-std", "1")])
+def test_identified_commonroad_vehicle(tmp_path, model, param_set):
+    """A vehicle nobody here wrote (CommonRoad ST BMW 320i, STD Ford Escort, each with its 0.05 s
+    steering servo): the excitation run, driven by the default controller that does not know the
+    car, recorded to a bag; identify fits the linear-tyre model and the servo lag; the identified
+    yaw-rate gain is within 10 % of the plant's own steady-state gain, and with the identified
+    parameters (servo lag as actuation delay) the lane change is tracked within 0.2 m."""
+    import dataclasses as dc
+
+    from av_plant_sim.plants import equivalent_vehicle, make_plant
+    from lpv_mpc_av.identify import dataset_from_bag
+    pytest.importorskip("vehiclemodels")
+    plant = P.plant_config(model, param_set)
+    cfg = P.default_controller_config()
+    geometry = equivalent_vehicle(plant, cfg.vehicle)   # mass and axle distances: measured, given
+    base = dc.replace(cfg.vehicle, mass=geometry.mass, lf=geometry.lf, lr=geometry.lr, mu=geometry.mu)
+    run = simulate(make_reference("excite"), cfg, plant=plant, duration=40.0)
+    assert not run.aborted
+    bag = tmp_path / "excite"
+    _write_run_bag(bag, run.states, run.inputs)
+    f = fit([dataset_from_bag(bag)], base, fit_servo=True)
+    car = make_plant(plant, cfg.vehicle, [15.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    for _ in range(400):  # 20 s at a small constant steering angle: the steady state
+        x = car.step((0.005, 0.0), 0.05)
+    assert f.yaw_rate_gain[15.0] == pytest.approx(x[3] / 0.005, rel=0.10)
+    assert 0.02 < f.servo_tau < 0.1
+    tuned = cfg.replace(vehicle=f.vehicle, mpc=dc.replace(cfg.mpc, actuation_delay=round(f.servo_tau, 3)))
+    lane = simulate(make_reference("lane_change"), tuned, plant=plant)
+    assert not lane.aborted and lane.metrics["cross_track_max_m"] < 0.2
