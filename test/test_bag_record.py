@@ -158,6 +158,14 @@ def test_topics_parameter_selects_what_is_recorded(tmp_path):
     pub = _publisher(tmp_path, "--rate", RATE, "--sim-duration", 1, "--speed", 1,
                      "--wait-topics", "/vehicle/state")
     published = last_json_with(pub, "published", timeout=60)["published"]
+    # acknowledged is not yet written: on a loaded machine the recorder may still be taking them
+    # from its reader; wait (bounded) until its closed chunks hold every state, then stop it
+    end = time.monotonic() + 60
+    while time.monotonic() < end:
+        mcaps = list(bag.glob("*.mcap"))
+        if mcaps and scan_mcap(mcaps[0]).topic_counts().get("/vehicle/state", 0) >= published["/vehicle/state"]:
+            break
+        time.sleep(0.25)
     assert rec.stop() == 0
     md = md_mod.read(bag)
     assert md.counts() == {"/vehicle/state": published["/vehicle/state"], "/reference/full_path": 1}
