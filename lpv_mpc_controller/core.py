@@ -204,6 +204,8 @@ class ControllerCore:
             p = self.cfg.vehicle
             self.mpc.set_operating_point([ref[0, 0], 0.0, ref[0, 2], 0.0, ref[0, 4], ref[0, 5]],
                                          [0.0, p.mu * p.g])
+        if self.last_plan_ns is not None:  # align the previous plan by elapsed time, not by one index
+            self.mpc.advance(round((t_plan - self.last_plan_ns) / s.ts_ns))
         res = self.mpc.step(x, self.u_prev, ref)
         if not math.isfinite(res.u[0] + res.u[1]):  # never reached in the tests; never a NaN out
             self.mpc.reset()

@@ -576,6 +576,24 @@ class MPC:
         return MPCResult(u_plan[0].copy(), du, u_plan, x_pred, status, cls is not FALLBACK, iters, solve_s,
                          time.perf_counter() - t0, n_qp, update_s, c, np.zeros(3), cls)
 
+    def advance(self, periods: int) -> None:
+        """The next step comes ``periods`` control periods after the previous one, not one (a
+        real-time tick that was missed, a state predicted over a longer gap): shift the previous
+        plan by the extra periods, so the scheduling trajectory and the warm start are aligned by
+        elapsed time; the step itself shifts by one more. A gap longer than the control horizon
+        leaves nothing of the plan: reset."""
+        extra = int(periods) - 1
+        if extra <= 0 or self.prev_x_pred is None:
+            return
+        if extra >= self.Nc:
+            self.reset()
+            return
+        x, u, d = self.prev_x_pred, self.prev_u_plan, self.prev_du
+        # new arrays: the previous MPCResult shares its memory with these
+        self.prev_x_pred = np.concatenate([x[extra:], np.repeat(x[-1:], extra, axis=0)])
+        self.prev_u_plan = np.concatenate([u[extra:], np.repeat(u[-1:], extra, axis=0)])
+        self.prev_du = np.concatenate([d[extra:], np.zeros((extra, 2))])
+
     def shifted_warm_start(self):
         """The previous plan's increments shifted by one step (last one zero)."""
         du = self._warm

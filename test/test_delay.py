@@ -155,3 +155,31 @@ def test_a_state_reused_at_a_later_tick_is_answered_not_refused():
     assert again.level == 0 and not again.safe
     stale = core.compute(0, x0, wp, now_ns=cfg.mpc.ts_ns)  # same state, same tick: a repeat
     assert stale.safe
+
+
+def test_previous_plan_is_aligned_by_elapsed_time():
+    """A step three periods after the previous one shifts the previous plan by three periods (two
+    in MPC.advance, one in the step); one period later changes nothing (lock-step, offline)."""
+    from lpv_mpc_controller.mpc import MPC
+    cfg = P.thesis_preset("u_shape")
+    ref = make_reference("u_shape")
+    wp, _ = reference_waypoints(ref, 10.0, cfg.mpc.ts_ns, cfg.mpc.horizon)
+    core = ControllerCore(cfg)
+    core.compute(0, ref.initial_state(), wp)
+    x_before, du_before = core.mpc.prev_x_pred.copy(), core.mpc.prev_du.copy()
+    calls = []
+    advance = core.mpc.advance
+    core.mpc.advance = lambda n: (calls.append(n), advance(n))
+    core.compute(3 * TS_NS, ref.initial_state() + np.array([0, 0, 0, 0, 45 * 0.05, 0]), wp)
+    assert calls == [3]
+    m = MPC(cfg)
+    m.prev_x_pred, m.prev_u_plan, m.prev_du = x_before.copy(), np.zeros((cfg.mpc.horizon, 2)), du_before.copy()
+    m.advance(3)
+    np.testing.assert_array_equal(m.prev_x_pred[:-2], x_before[2:])
+    np.testing.assert_array_equal(m.prev_x_pred[-2:], np.repeat(x_before[-1:], 2, axis=0))
+    np.testing.assert_array_equal(m.prev_du[:-2], du_before[2:])
+    assert np.all(m.prev_du[-2:] == 0.0)
+    m.advance(1)  # the usual case: nothing
+    np.testing.assert_array_equal(m.prev_x_pred[:-2], x_before[2:])
+    m.advance(cfg.mpc.control_horizon + 1)  # a gap longer than the plan: nothing of it is kept
+    assert m.prev_x_pred is None
