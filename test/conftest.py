@@ -51,7 +51,7 @@ ROS_LONG = {
     # a 60 s throughput run; recording, stops and repair on Jazzy: the other test_bag_record tests
     "test_bag_record.py::test_sixty_sim_seconds_at_200hz_nothing_lost",
     # 20 s of wall-clock timing (deadline misses), a property of the machine's load, not of the distribution
-    "test_ros_loop.py::test_realtime_20s_at_20hz_no_deadline_misses",
+    "test_ros_loop.py::test_realtime_20s_at_20hz_steps_every_tick",
     # offline analysis (rosbags, matplotlib) of two bags; that Jazzy's bags read back right is
     # test_bag_metrics_equal_the_offline_run
     "test_report_replay.py::test_report_reproduces_the_thesis_comparison_in_one_call",

@@ -247,7 +247,12 @@ def test_the_launch_file_arguments_run_the_duration_from_the_shared_start(tmp_pa
             stamps = sorted({s for s, _ in states})
             assert stamps == [t0 + k * 50_000_000 for k in range(int(duration / 0.05) + 1)]
             assert min(clocks) == t0 and max(clocks) == t0 + int(duration * NS_PER_S)
-            assert sorted({c[0] for c in commands}) == stamps  # one command per state (the last one too)
+            # the plant advanced through every stamp, and in lock-step it advances only on the
+            # command for its current state: one command per state. The watch may match the
+            # controller's publisher late on a loaded machine (the run takes 0.2 s), so of the
+            # commands it saw it checks only that each answers a state, once.
+            seen = [c[0] for c in commands]
+            assert set(seen) <= set(stamps) and len(seen) == len(set(seen))
         else:
             assert not clocks  # no /clock in real time
         assert "run over at t = 4.0" in plant.log_text() and "of 4 s" in plant.log_text()
