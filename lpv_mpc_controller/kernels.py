@@ -31,24 +31,14 @@ on a machine pays the compilation, a few seconds.
 """
 from __future__ import annotations
 
-import os
 
 import numpy as np
 
 from lpv_mpc_controller import model
 
-try:  # pragma: no cover - which branch runs depends on the machine
-    if os.environ.get("LPV_MPC_KERNELS", "numba") == "numpy":
-        raise ImportError("numpy path selected by LPV_MPC_KERNELS=numpy")
-    import numba
-    AVAILABLE = True
-except ImportError:
-    numba = None
-    AVAILABLE = False
-
-
-def _jit(fn):
-    return numba.njit(cache=True, nogil=True)(fn) if AVAILABLE else fn
+# one decision for the model and the kernels (numba present, LPV_MPC_KERNELS not "numpy")
+AVAILABLE = model.COMPILED
+_jit = model._jit
 
 
 # Float workspace parts, in order. Sizes in terms of N (prediction), Nc (control), nz (QP
