@@ -91,7 +91,8 @@ class CommandProbe(SpinningNode):
         self.clock_pub = self.node.create_publisher(Clock, "/clock", QoSProfile(depth=1))
         self.lock = threading.Lock()
         self.received = []   # (receive time ns, message)
-        self.node.create_subscription(K.message_class(self.command_type), C.COMMAND, self._on_command, deep)
+        self.command_sub = self.node.create_subscription(K.message_class(self.command_type), C.COMMAND,
+                                                         self._on_command, deep)
 
     def _on_command(self, m):
         with self.lock:
@@ -102,8 +103,10 @@ class CommandProbe(SpinningNode):
         self.clock_pub.publish(C.clock_msg(t_ns))
 
     def connected(self) -> bool:
+        """Every endpoint matched (not only discovered in the graph: a command sent before the
+        reader matches the controller's writer is lost, and each step here waits for its answer)."""
         return (self.state_pub.get_subscription_count() >= 1 and self.path_pub.get_subscription_count() >= 1
-                and self.node.count_publishers(C.COMMAND) >= 1)
+                and self.command_sub.get_publisher_count() >= 1)
 
     def stamp_of(self, m) -> int:
         return C.stamp_ns(m.header.stamp if self.command_type == K.ACKERMANN else m.stamp)

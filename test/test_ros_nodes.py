@@ -77,7 +77,7 @@ class Probe(SpinningNode):
         self.commands = []   # (stamp_ns, [delta, a], positions as sent)
         self.diags = []      # per-step figures on controller/debug: (level, message, values)
         self.statuses = []   # /diagnostics: (name, level, message, values)
-        self.node.create_subscription(JointState, self.topic["COMMAND"], self._on_command, deep)
+        self.command_sub = self.node.create_subscription(JointState, self.topic["COMMAND"], self._on_command, deep)
         self.node.create_subscription(DiagnosticArray, self.topic["DEBUG"], self._on_diag, deep)
         self.node.create_subscription(DiagnosticArray, C.DIAGNOSTICS, self._on_status, deep)
 
@@ -109,8 +109,9 @@ class Probe(SpinningNode):
             time.sleep(0.05)
 
     def connected(self) -> bool:
+        # matched, not only discovered: a command sent before the reader matches is lost
         return (self.state_pub.get_subscription_count() >= 1 and self.path_pub.get_subscription_count() >= 1
-                and self.node.count_publishers(self.topic["COMMAND"]) >= 1)
+                and self.command_sub.get_publisher_count() >= 1)
 
     def publish_state(self, t_ns, x, frame_id="map"):
         self.state_pub.publish(self.C.state_msg(t_ns, x, frame_id))
