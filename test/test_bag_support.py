@@ -7,6 +7,7 @@ import pathlib
 import time
 
 from lpv_mpc_av import procs
+from waits import patient
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -26,7 +27,7 @@ def start(name: str, module: str, *args, log_dir, timeout_s: float = 90.0) -> pr
 
 
 def wait_for_text(proc: procs.ManagedProcess, text: str, timeout: float = 20.0) -> bool:
-    t_end = time.monotonic() + timeout
+    t_end = time.monotonic() + patient(timeout)
     while time.monotonic() < t_end:
         if text in proc.log_text():
             return True

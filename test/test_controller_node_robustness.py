@@ -10,6 +10,7 @@ rclpy = pytest.importorskip("rclpy")
 from test_ros_nodes import Probe, domain, on_path_state, start_node, straight_path, wait_for  # noqa: E402
 
 from lpv_mpc_av import procs  # noqa: E402
+from waits import patient  # noqa: E402
 from lpv_mpc_av.msg_math import NS_PER_S  # noqa: E402
 
 TS = 50_000_000
@@ -33,7 +34,7 @@ def commands_for(probe, t_ns):
 def keep_publishing_until_answered(probe, pub, make_msg, timeout=8.0):
     """Best-effort publishers may lose the first messages while the reader matches: publish a
     fresh state every 0.1 s until one is answered; returns (stamp, debug values)."""
-    end = time.monotonic() + timeout
+    end = time.monotonic() + patient(timeout)
     stamps = []
     while time.monotonic() < end:
         t = time.time_ns()
@@ -250,7 +251,7 @@ def test_lockstep_wait_is_bounded_by_the_first_receive(tmp_path):
         origin = 500 * NS_PER_S
         t = origin
         probe.publish_clock(t, subscribers=2)
-        end = time.monotonic() + 6.0
+        end = time.monotonic() + patient(6.0)
         st = None
         while time.monotonic() < end and not st:  # the plant re-sends every 0.3 s; no reference at all
             probe.publish_state(t, on_path_state(t, origin))
@@ -266,7 +267,7 @@ def test_lockstep_wait_is_bounded_by_the_first_receive(tmp_path):
         # the next state's horizon is not covered by any path: the safe command after 1 s
         t2 = t + 40 * TS  # t + 2 s: the path ends at t + 2 s
         probe.publish_clock(t2)
-        end = time.monotonic() + 3.0
+        end = time.monotonic() + patient(3.0)
         while time.monotonic() < end and not commands_for(probe, t2):
             probe.publish_state(t2, on_path_state(t2, origin))
             time.sleep(0.3)
@@ -347,7 +348,7 @@ def test_lockstep_start_with_ordinary_publishers(tmp_path, path_durability):
         for k in range(5):
             s = origin + k * TS
             probe.publish_clock(s)
-            end = time.monotonic() + 10.0
+            end = time.monotonic() + patient(10.0)
             while time.monotonic() < end and not commands_for(probe, s):
                 opub.publish(C.state_msg(s, on_path_state(s, origin)))
                 time.sleep(0.3 if k == 0 else 0.05)

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 import domains
+from waits import patient
 import yaml
 
 rclpy = pytest.importorskip("rclpy")
@@ -50,7 +51,7 @@ def domain(offset: int) -> int:
 
 
 def wait_for(pred, timeout=5.0, period=0.02):
-    end = time.monotonic() + timeout
+    end = time.monotonic() + patient(timeout)
     while time.monotonic() < end:
         v = pred()
         if v:
@@ -111,11 +112,19 @@ class CommandProbe(SpinningNode):
     def stamp_of(self, m) -> int:
         return C.stamp_ns(m.header.stamp if self.command_type == K.ACKERMANN else m.stamp)
 
-    def answer(self, t_ns, timeout=20.0):
+    def answer(self, t_ns, timeout=20.0, resend=None):
+        """The command stamped t_ns. ``resend`` is called every half second until it comes: a
+        message sent once can be lost to a reader that has not matched its writer yet (DDS
+        discovery is not symmetric), and a lock-step controller then waits for it forever."""
         def find():
             with self.lock:
                 return next(((r, m) for r, m in self.received if self.stamp_of(m) == t_ns), None)
-        got = wait_for(find, timeout)
+        got = None
+        end = time.monotonic() + patient(timeout)
+        while got is None and time.monotonic() < end:
+            got = wait_for(find, 0.5 / patient(1.0))
+            if got is None and resend is not None:
+                resend()
         assert got, f"no {self.command_type} command stamped {t_ns} (got {len(self.received)} commands)"
         return got
 
@@ -187,9 +196,11 @@ def test_lockstep_controller_sends_the_planned_values(tmp_path, command_type):
             pc = K.PlannedCommand(t, CFG.mpc.ts, delta=cmd.u[0], accel=accel,
                                   delta_rate=(res.u_plan[1, 0] - res.u_plan[0, 0]) / CFG.mpc.ts,
                                   speed=res.x_pred[1, 0])
-            probe.publish_clock(t)
-            probe.state_pub.publish(state)
-            _recv, m = probe.answer(t)
+            def send(t=t, state=state):
+                probe.publish_clock(t)
+                probe.state_pub.publish(state)
+            send()
+            _recv, m = probe.answer(t, resend=send)
             (_check_ackermann if command_type == K.ACKERMANN else _check_autoware)(m, pc)
             rates.append(pc.delta_rate)
             plant.step(cmd.u, CFG.mpc.ts)

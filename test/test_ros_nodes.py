@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 import domains
+from waits import patient
 
 rclpy = pytest.importorskip("rclpy")
 from ros_support import SpinningNode  # noqa: E402
@@ -39,7 +40,7 @@ def domain(offset: int) -> int:
 
 
 def wait_for(pred, timeout=5.0, period=0.02):
-    end = time.monotonic() + timeout
+    end = time.monotonic() + patient(timeout)
     while time.monotonic() < end:
         v = pred()
         if v:

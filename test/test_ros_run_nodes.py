@@ -27,6 +27,7 @@ import numpy as np
 import pytest
 
 import domains
+from waits import patient
 
 rclpy = pytest.importorskip("rclpy")
 from ros_support import SpinningNode  # noqa: E402
@@ -52,7 +53,7 @@ def domain(offset: int) -> int:
 
 
 def wait_for(pred, timeout, period=0.05):
-    end = time.monotonic() + timeout
+    end = time.monotonic() + patient(timeout)
     while time.monotonic() < end:
         v = pred()
         if v:
