@@ -9,6 +9,7 @@
     ts: 0.05                  # sampling time [s] (read-only at run time)
     horizon: 30               # prediction horizon Np [steps] (read-only); 1.5 s preview, see README
     control_horizon: 15       # control horizon Nc [steps] (read-only)
+    discretisation: euler     # prediction over one step: euler (thesis) | rk4 | zoh (exact); docs/prediction.md (read-only)
     # cost weights (thesis ramp PSO result); change at run time with `ros2 param set`
     q_diag: [32.74, 0.065, 0.863, 0.00417, 48.736, 26.912]   # Vx, Vy, psi, psidot, X, Y
     r_diag: [0.297, 0.846]                                     # d delta, d a

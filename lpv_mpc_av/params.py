@@ -223,6 +223,11 @@ THESIS_WEIGHTS = {
 
 CONTROLLERS = ("lpv", "lpv-thesis", "ltv", "lti", "nmpc")
 ODOMETRY_TWIST = ("auto", "measured", "estimated")  # lpv_mpc_controller/odometry.py
+# the prediction's discretisation of each step's frozen model (lpv_mpc_controller.model.discretise,
+# docs/prediction.md); euler is the thesis's
+DISCRETISATIONS = ("euler", "rk4", "zoh")
+DISCRETISATION_DOC = ("discretisation of the prediction over one step: euler (Ad = I + Ts A, the thesis's) | rk4 "
+                      "(one RK4 step of the frozen model) | zoh (exact zero-order hold, matrix exponential)")
 
 MPC_RANGES = {
     "ts": (1e-3, 1.0, "sampling time Ts [s]"),
@@ -261,8 +266,12 @@ class MPCSettings:
     terminal_weight: float = 1.0
     actuation_delay: float = 0.0  # [s]; lpv_mpc_controller/delay.py
     time_budget: float = 0.5  # fraction of Ts, real-time mode only
+    discretisation: str = "euler"  # DISCRETISATIONS; config/controller.yaml ships the default
 
     def __post_init__(self):
+        if not isinstance(self.discretisation, str) or self.discretisation not in DISCRETISATIONS:
+            raise ParameterError(f"discretisation {_short(self.discretisation)} is not one of "
+                                 f"{', '.join(DISCRETISATIONS)}")
         _check_ranges(self, MPC_RANGES)
         for name in ("horizon", "control_horizon", "max_iter", "nmpc_max_iter", "osqp_scaling",
                      "osqp_check_termination"):
@@ -482,9 +491,10 @@ def default_controller_config() -> ControllerConfig:
 
 
 def thesis_preset(scenario: str, formulation: str = "lpv") -> ControllerConfig:
-    """The thesis setting: Np = Nc = 10, Ts = 0.05 s, the thesis's weights for the scenario."""
+    """The thesis setting: Np = Nc = 10, Ts = 0.05 s, Euler prediction, the thesis's weights for
+    the scenario."""
     return ControllerConfig(formulation=formulation, weights=THESIS_WEIGHTS.get(scenario, THESIS_WEIGHTS["u_shape"]),
-                            mpc=MPCSettings(ts=0.05, horizon=10, control_horizon=10))
+                            mpc=MPCSettings(ts=0.05, horizon=10, control_horizon=10, discretisation="euler"))
 
 
 def vehicle_from_file(path=None) -> VehicleParams:

@@ -80,6 +80,8 @@ def controller_specs() -> list[Spec]:
                   read_only=True, choices=P.CONTROLLERS)]
     for s in specs_from_ranges(P.MPC_RANGES, d.mpc, read_only=True):
         specs.append(Spec(s.name, s.default, s.description + RO_NOTE, s.lo, s.hi, True))
+    specs.append(Spec("discretisation", d.mpc.discretisation, P.DISCRETISATION_DOC + RO_NOTE, read_only=True,
+                      choices=P.DISCRETISATIONS))
     specs.append(Spec("q_diag", list(d.weights.q),
                       f"diagonal of Q ({', '.join(P.Q_NAMES)}), each in [0, {P.WEIGHT_MAX:g}]; "
                       "settable at run time"))

@@ -11,7 +11,7 @@ import sys
 
 import numpy as np
 
-from lpv_mpc_av.params import (CONTROLLERS, THESIS_WEIGHTS, ParameterError,
+from lpv_mpc_av.params import (CONTROLLERS, DISCRETISATIONS, THESIS_WEIGHTS, ParameterError,
                                default_controller_config, load_weights, thesis_preset)
 from lpv_mpc_av.sim import STEP_CLASSES
 from reference_publisher.references import ReferenceError, make_reference
@@ -34,6 +34,9 @@ def add_config_arguments(p):
     p.add_argument("--control-horizon", type=int, default=None, help="control horizon Nc (default: = Np)")
     p.add_argument("--actuation-delay", type=float, default=None,
                    help="actuation delay the controller compensates [s] (default: the preset's, 0)")
+    p.add_argument("--discretisation", choices=DISCRETISATIONS, default=None,
+                   help="prediction over one step: euler (the thesis's), rk4, zoh (exact); default: the "
+                        "preset's (thesis: euler; default: config/controller.yaml)")
     p.add_argument("--weights", default=None,
                    help="'thesis' (per-scenario thesis weights), a scenario name, or a YAML file "
                         "(controller node format, e.g. tune's weights.yaml)")
@@ -85,6 +88,8 @@ def build_config(args, controller: str):
         kw["control_horizon"] = args.control_horizon
     if getattr(args, "actuation_delay", None) is not None:
         kw["actuation_delay"] = args.actuation_delay
+    if getattr(args, "discretisation", None) is not None:
+        kw["discretisation"] = args.discretisation
     if kw:
         cfg = cfg.replace(mpc=dataclasses.replace(mpc, **kw))
     if args.weights is not None:

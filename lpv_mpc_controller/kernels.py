@@ -61,7 +61,7 @@ def float_shapes(N, Nc, nz, m, nP, nA):
     nP / nA stored values of P / A."""
     nd = 2 * Nc
     return ((N, 6, 6), (N, 6, 2), (N, 6), (N, 6), (N, 2), (N + 1, 6), (N, 6, nd), (nz, nz), (nz, m),
-            (nz,), (m,), (m,), (nz,), (nP,), (nA,), (7,), (7,), (nd,), (nd,), (N, 6))
+            (nz,), (m,), (m,), (nz,), (nP,), (nA,), (7,), (8,), (nd,), (nd,), (N, 6))
 
 
 def int_shapes(N, Nc, nP, nA):
@@ -80,7 +80,7 @@ class Workspace:
     kernels read (they find the parts through the offsets in the ``dims`` header, so a call
     allocates nothing). ``apos[k, i, a]`` is the position in ``Ax`` of soft block k, step i,
     increment a. ``vp`` = (m, Iz, Cf, Cr, lf, lr, mu g); ``lim`` = (vx_min, vx_max, Vy ratio,
-    accel_min, accel_max, delta_max, Ts); ``dims`` = (N, Nc, nz, m, nP, nA, first delta row,
+    accel_min, accel_max, delta_max, Ts, discretisation code: model.DISCRETISATIONS' index); ``dims`` = (N, Nc, nz, m, nP, nA, first delta row,
     first soft row), then the offsets.
     """
 
@@ -125,7 +125,12 @@ def _lpv_model(ws, wi, x0, u_prev, prev_x, prev_u, has_prev, heading):
     su = ws[o[F_SU]:o[F_SU + 1]].reshape((N, 2))
     vp = ws[o[F_VP]:o[F_VP + 1]]
     ts, vx_min = ws[o[F_LIM] + 6], ws[o[F_LIM]]
+    disc = int(ws[o[F_LIM] + 7])
     P = (vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6])
+    if disc != 0:  # rk4 / zoh: the continuous A, B, c of each step, then model.discretise
+        Ac, Bc, cc = np.zeros((6, 6)), np.zeros((6, 2)), np.zeros(6)
+        Ac[2, 3] = 1.0
+        Bc[0, 1] = 1.0
     for i in range(N):
         # scheduling: the previous prediction shifted by one step; the first point is the state
         if has_prev and i > 0:
@@ -144,7 +149,11 @@ def _lpv_model(ws, wi, x0, u_prev, prev_x, prev_u, has_prev, heading):
         if sx[i, 0] < vx_min:
             sx[i, 0] = vx_min
         vx, vy, psi, d = sx[i, 0], sx[i, 1], sx[i, 2], su[i, 0]
-        # Ad = I + Ts A(sched), Bd = Ts B(sched): model.lpv's entries scaled by Ts
+        if disc != 0:
+            _lpv_continuous(vx, vy, psi, d, P, heading, Ac, Bc, cc)
+            model.discretise(Ac, Bc, cc, ts, disc, A[i], B[i], cvec[i])
+            continue
+        # euler: Ad = I + Ts A(sched), Bd = Ts B(sched): model.lpv's entries scaled by Ts
         (a00, a01, a03, a11, a13, a31, a33, a40, a41, a50, a51,
          b00, b10, b30) = model.lpv(vx, vy, psi, d, P, ts)
         A[i, 0, 0] = 1.0 + a00
@@ -167,6 +176,35 @@ def _lpv_model(ws, wi, x0, u_prev, prev_x, prev_u, has_prev, heading):
         B[i, 0, 0] = b00
         B[i, 1, 0] = b10
         B[i, 3, 0] = b30
+
+
+@_jit
+def _lpv_continuous(vx, vy, psi, d, P, heading, Ac, Bc, cc):
+    """The continuous LPV model at a scheduling point into Ac, Bc, cc (their constant entries
+    A[2, 3] = B[0, 1] = 1 and the zeros set by the caller): model.lpv with h = 1, and for
+    ``lpv`` the heading columns and their affine term."""
+    (a00, a01, a03, a11, a13, a31, a33, a40, a41, a50, a51,
+     b00, b10, b30) = model.lpv(vx, vy, psi, d, P, 1.0)
+    Ac[0, 0] = a00
+    Ac[0, 1] = a01
+    Ac[0, 3] = a03
+    Ac[1, 1] = a11
+    Ac[1, 3] = a13
+    Ac[3, 1] = a31
+    Ac[3, 3] = a33
+    Ac[4, 0] = a40
+    Ac[4, 1] = a41
+    Ac[5, 0] = a50
+    Ac[5, 1] = a51
+    if heading:
+        h4, h5 = model.heading(vx, vy, psi)
+        Ac[4, 2] = h4
+        Ac[5, 2] = h5
+        cc[4] = -h4 * psi
+        cc[5] = -h5 * psi
+    Bc[0, 0] = b00
+    Bc[1, 0] = b10
+    Bc[3, 0] = b30
 
 
 @_jit
@@ -384,23 +422,21 @@ def finish(ws, wi, z, u_prev, out):
 
 
 @_jit
-def _linearise_point(ws, wi, i, vx, vy, psi, r, d, a, xa, clamp_affine):
-    """Row i of (Ad, Bd, c): Ad = I + Ts df/dx, Bd = Ts df/du at (x, u) with Vx clamped to
-    vx_min, c = Ts (f - df/dx xa - df/du u) (xa: the state itself, clamped when clamp_affine).
-    f and df/dx, df/du from model.rhs and model.jacobian."""
-    N, Nc, nz, m, nP, nA, r_delta, b = _dims(wi)
+def _linearise_point(ws, wi, Ad, Bd, cd, vx, vy, psi, r, d, a, xa, clamp_affine):
+    """(Ad, Bd, cd) (6 x 6, 6 x 2, 6: row i of the model arrays, or scratch) of the affine model
+    x' = df/dx x + df/du u + (f - df/dx xa - df/du u) at (x, u) with Vx clamped to vx_min (xa: the state itself, clamped when clamp_affine),
+    discretised: euler Ad = I + Ts df/dx, Bd = Ts df/du, c = Ts (f - df/dx xa - df/du u); rk4 /
+    zoh by model.discretise. f and df/dx, df/du from model.rhs and model.jacobian."""
     o = _foff(wi)
-    A = ws[o[F_A]:o[F_A + 1]].reshape((N, 6, 6))
-    B = ws[o[F_B]:o[F_B + 1]].reshape((N, 6, 2))
-    cvec = ws[o[F_CVEC]:o[F_CVEC + 1]].reshape((N, 6))
     vp = ws[o[F_VP]:o[F_VP + 1]]
     ts, vx_min = ws[o[F_LIM] + 6], ws[o[F_LIM]]
+    disc = int(ws[o[F_LIM] + 7])
     P = (vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6])
     vxl = vx if vx >= vx_min else vx_min
     f = model.rhs(vxl, vy, psi, r, d, a, P)
     (j00, j01, j03, j10, j11, j13, j30, j31, j33, j40, j41, j42, j50, j51, j52,
      ju00, ju10, ju30) = model.jacobian(vxl, vy, psi, r, d, P)
-    J = A[i]  # df/dx is built here, then turned into Ad = I + Ts df/dx below
+    J = Ad  # df/dx is built here, then turned into Ad (euler: I + Ts df/dx below)
     for k in range(6):
         for j in range(6):
             J[k, j] = 0.0
@@ -426,27 +462,35 @@ def _linearise_point(ws, wi, i, vx, vy, psi, r, d, a, xa, clamp_affine):
         for j in range(6):
             xj = xa0 if j == 0 else xa[j]
             s -= J[k, j] * xj
-            J[k, j] = (1.0 if j == k else 0.0) + ts * J[k, j]
-        B[i, k, 0] = 0.0
-        B[i, k, 1] = 0.0
-        cvec[i, k] = s
-    B[i, 0, 0] = ts * ju00
-    B[i, 0, 1] = ts
-    B[i, 1, 0] = ts * ju10
-    B[i, 3, 0] = ts * ju30
-    cvec[i, 0] -= ju00 * d + a
-    cvec[i, 1] -= ju10 * d
-    cvec[i, 3] -= ju30 * d
-    for k in range(6):
-        cvec[i, k] *= ts
+            if disc == 0:
+                J[k, j] = (1.0 if j == k else 0.0) + ts * J[k, j]
+        Bd[k, 0] = 0.0
+        Bd[k, 1] = 0.0
+        cd[k] = s
+    hb = ts if disc == 0 else 1.0  # euler: Bd = Ts df/du written at once; else df/du itself
+    Bd[0, 0] = hb * ju00
+    Bd[0, 1] = hb
+    Bd[1, 0] = hb * ju10
+    Bd[3, 0] = hb * ju30
+    cd[0] -= ju00 * d + a
+    cd[1] -= ju10 * d
+    cd[3] -= ju30 * d
+    if disc == 0:
+        for k in range(6):
+            cd[k] *= ts
+    else:  # in place: discretise reads all of (A, B, c) before it writes
+        model.discretise(J, Bd, cd, ts, disc, J, Bd, cd)
 
 
 @_jit
 def ltv_model(ws, wi, x0, u_prev):
     """``ltv``: one linearisation at the current state and last input, for the whole horizon."""
     N = wi[0]
-    _linearise_point(ws, wi, 0, x0[0], x0[1], x0[2], x0[3], u_prev[0], u_prev[1], x0, True)
     o = _foff(wi)
+    A = ws[o[F_A]:o[F_A + 1]].reshape((N, 6, 6))
+    B = ws[o[F_B]:o[F_B + 1]].reshape((N, 6, 2))
+    cvec = ws[o[F_CVEC]:o[F_CVEC + 1]].reshape((N, 6))
+    _linearise_point(ws, wi, A[0], B[0], cvec[0], x0[0], x0[1], x0[2], x0[3], u_prev[0], u_prev[1], x0, True)
     for i in range(1, N):
         for k in range(36):
             ws[o[F_A] + 36 * i + k] = ws[o[F_A] + k]
@@ -458,21 +502,51 @@ def ltv_model(ws, wi, x0, u_prev):
 
 @_jit
 def rollout(ws, wi, x0, u_plan, xs, linearise):
-    """``nmpc``: the Euler rollout xs (Np + 1, 6) of the controller model under u_plan (Vx
-    clamped to vx_min inside f) and, when ``linearise``, (Ad, Bd, c) linearised along it with
-    c_i = x_{i+1} - Ad x_i - Bd u_i, i.e. the affine term on the unclamped states."""
+    """``nmpc``: the rollout xs (Np + 1, 6) of the controller model under u_plan (Vx clamped to
+    vx_min inside f) and, when ``linearise``, (Ad, Bd, c) linearised along it with
+    c_i = x_{i+1} - Ad x_i - Bd u_i, i.e. the affine term on the unclamped states. The step of
+    the rollout follows the discretisation: euler x + Ts f(x, u); rk4 one classical RK4 step of
+    f; zoh the exact discretisation of the affine model at (x_i, u_i) applied to (x_i, u_i)
+    (exponential Euler: exact for the frozen model, like zoh in the other formulations)."""
     N, Nc, nz, m, nP, nA, r_delta, b = _dims(wi)
     o = _foff(wi)
     vp = ws[o[F_VP]:o[F_VP + 1]]
     ts, vx_min = ws[o[F_LIM] + 6], ws[o[F_LIM]]
+    disc = int(ws[o[F_LIM] + 7])
     P = (vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6])
+    A = ws[o[F_A]:o[F_A + 1]].reshape((N, 6, 6))
+    B = ws[o[F_B]:o[F_B + 1]].reshape((N, 6, 2))
+    cvec = ws[o[F_CVEC]:o[F_CVEC + 1]].reshape((N, 6))
+    if disc == 2 and not linearise:  # the point's model, without touching the model arrays
+        Ad, Bd, cd = np.empty((6, 6)), np.empty((6, 2)), np.empty(6)
     for j in range(6):
         xs[0, j] = x0[j]
     for i in range(N):
         vx, vy, psi, r = xs[i, 0], xs[i, 1], xs[i, 2], xs[i, 3]
         d, a = u_plan[i, 0], u_plan[i, 1]
         if linearise:
-            _linearise_point(ws, wi, i, vx, vy, psi, r, d, a, xs[i], False)
+            Ad, Bd, cd = A[i], B[i], cvec[i]
+            _linearise_point(ws, wi, Ad, Bd, cd, vx, vy, psi, r, d, a, xs[i], False)
+        elif disc == 2:
+            _linearise_point(ws, wi, Ad, Bd, cd, vx, vy, psi, r, d, a, xs[i], False)
+        if disc == 2:
+            for k in range(6):
+                s = cd[k] + Bd[k, 0] * d + Bd[k, 1] * a
+                for j in range(6):
+                    s += Ad[k, j] * xs[i, j]
+                xs[i + 1, k] = s
+            continue
+        if disc == 1:
+            x1 = model.rk4_clamped(xs[i, 0], vy, psi, r, xs[i, 4], xs[i, 5], d, a, ts, vx_min, P)
+            for k in range(6):
+                xs[i + 1, k] = x1[k]
+            if linearise:
+                for k in range(6):
+                    s = xs[i + 1, k] - B[i, k, 0] * d - B[i, k, 1] * a
+                    for j in range(6):
+                        s -= A[i, k, j] * xs[i, j]
+                    cvec[i, k] = s
+            continue
         vxe = vx if vx >= vx_min else vx_min
         f0, f1, f2, f3, f4, f5 = model.rhs(vxe, vy, psi, r, d, a, P)
         xs[i + 1, 0] = vx + ts * f0

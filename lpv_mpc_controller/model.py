@@ -12,7 +12,10 @@ Every user derives from the functions here, so the equations exist in one place:
   increments of Ad = I + Ts A, Bd = Ts B, in the form the MPC's kernels add to the identity);
 - :func:`heading` - d(X', Y')/d psi, the sensitivity the thesis factorisation leaves out;
 - :func:`jacobian` - the analytic Jacobian's varying entries;
-- :func:`rk4` - classical RK4 with substeps and zero-order-hold input (the plant's integrator).
+- :func:`rk4` - classical RK4 with substeps and zero-order-hold input (the plant's integrator);
+- :func:`discretise` - the prediction's discretisation of the frozen model of one step (euler,
+  rk4, zoh: MPCSettings.discretisation, docs/prediction.md), every formulation's; its numpy twin
+  :func:`discretise_arrays` for the reference path.
 
 The functions are written on plain floats with numpy's ``sin``/``cos`` and no branches, and
 compiled with numba (``njit``, ``cache=True``) where numba is present: the plant's RK4 and the
@@ -30,6 +33,7 @@ from __future__ import annotations
 import os
 import types
 
+import numpy as np
 from numpy import cos, sin
 
 try:  # pragma: no cover - which branch runs depends on the machine
@@ -185,3 +189,153 @@ def rk4(x0, x1, x2, x3, x4, x5, delta, a, dt, substeps, P):
         x4 += h6 * (k14 + 2.0 * k24 + 2.0 * k34 + k44)
         x5 += h6 * (k15 + 2.0 * k25 + 2.0 * k35 + k45)
     return (x0, x1, x2, x3, x4, x5)
+
+
+@_jit
+def rk4_clamped(x0, x1, x2, x3, x4, x5, delta, a, h, vx_min, P):
+    """One classical RK4 step of :func:`rhs` with Vx clamped to vx_min inside f (``nmpc``'s
+    prediction with the rk4 discretisation)."""
+    h2, h6 = 0.5 * h, h / 6.0
+    k10, k11, k12, k13, k14, k15 = rhs(max(x0, vx_min), x1, x2, x3, delta, a, P)
+    k20, k21, k22, k23, k24, k25 = rhs(max(x0 + h2 * k10, vx_min), x1 + h2 * k11, x2 + h2 * k12,
+                                  x3 + h2 * k13, delta, a, P)
+    k30, k31, k32, k33, k34, k35 = rhs(max(x0 + h2 * k20, vx_min), x1 + h2 * k21, x2 + h2 * k22,
+                                  x3 + h2 * k23, delta, a, P)
+    k40, k41, k42, k43, k44, k45 = rhs(max(x0 + h * k30, vx_min), x1 + h * k31, x2 + h * k32,
+                                  x3 + h * k33, delta, a, P)
+    return (x0 + h6 * (k10 + 2.0 * k20 + 2.0 * k30 + k40), x1 + h6 * (k11 + 2.0 * k21 + 2.0 * k31 + k41),
+            x2 + h6 * (k12 + 2.0 * k22 + 2.0 * k32 + k42), x3 + h6 * (k13 + 2.0 * k23 + 2.0 * k33 + k43),
+            x4 + h6 * (k14 + 2.0 * k24 + 2.0 * k34 + k44), x5 + h6 * (k15 + 2.0 * k25 + 2.0 * k35 + k45))
+
+
+# ------------------------------------------------------------------ discretisation
+# How the prediction turns the continuous model of one step, frozen at its scheduling (or
+# linearisation) point, x' = A x + B u + c with u held over the step, into
+# x_{i+1} = Ad x_i + Bd u_i + cd (MPCSettings.discretisation; docs/prediction.md):
+#   euler: Ad = I + Ts A, Bd = Ts B, cd = Ts c (the thesis's; written out by each formulation,
+#          in the arithmetic it always used);
+#   rk4:   one classical RK4 step of the frozen affine system = the 4th-order Taylor series of
+#          expm(M Ts), M = [[A, B, c], [0, 0, 0]] (9 x 9);
+#   zoh:   expm(M Ts) itself (exact zero-order hold), by scaling and squaring of a degree-12
+#          Taylor series (scaled to ||A Ts / 2^s||_1 <= 0.5: truncation below 2e-14).
+# Only the top six rows of M's powers are non-zero (the last three rows of M are), and the top
+# six rows of expm(M Ts) are [Ad, Bd, cd]: every product below is (6 x 6) times (6 x 9).
+DISCRETISATIONS = ("euler", "rk4", "zoh")  # codes 0, 1, 2 (lpv_mpc_av.params lists the same)
+ZOH_DEGREE = 12
+ZOH_THETA = 0.5
+
+
+@_jit
+def _taylor(Ah, Eh, q, T):
+    """T (6 x 9) = top rows of sum_{k=0..q} (M h)^k / k!, M h = [[Ah, Eh], [0, 0]] (Eh: 6 x 3
+    = h [B, c]), by Horner: T <- [I, 0] + (M h / k) [T; 0, I] for k = q..1."""
+    W = np.empty((6, 9))
+    for r in range(6):
+        for j in range(9):
+            T[r, j] = 1.0 if j == r else 0.0
+    for k in range(q, 0, -1):
+        ik = 1.0 / k
+        for r in range(6):
+            for j in range(9):
+                s = Eh[r, j - 6] if j >= 6 else 0.0
+                for l in range(6):
+                    s += Ah[r, l] * T[l, j]
+                W[r, j] = s * ik
+        for r in range(6):
+            for j in range(9):
+                T[r, j] = W[r, j] + (1.0 if j == r else 0.0)
+
+
+@_jit
+def discretise(A, B, c, ts, method, Ad, Bd, cd):
+    """(Ad, Bd, cd) of the frozen continuous model (A 6 x 6, B 6 x 2, c 6) over one step ts:
+    method 1 ``rk4``, 2 ``zoh``, 0 ``euler`` (I + ts A, ts B, ts c); see DISCRETISATIONS."""
+    if method == 0:
+        for r in range(6):
+            for j in range(6):
+                Ad[r, j] = (1.0 if j == r else 0.0) + ts * A[r, j]
+            Bd[r, 0] = ts * B[r, 0]
+            Bd[r, 1] = ts * B[r, 1]
+            cd[r] = ts * c[r]
+        return
+    s = 0
+    h = ts
+    if method == 2:
+        nrm = 0.0  # ||A ts||_1 (the c column does not enter the powers' growth)
+        for j in range(6):
+            col = 0.0
+            for r in range(6):
+                col += abs(A[r, j])
+            if col > nrm:
+                nrm = col
+        nrm *= ts
+        while nrm > ZOH_THETA and s < 64:
+            nrm *= 0.5
+            s += 1
+        h = ts / (2.0 ** s)
+    Ah = np.empty((6, 6))
+    Eh = np.empty((6, 3))
+    for r in range(6):
+        for j in range(6):
+            Ah[r, j] = h * A[r, j]
+        Eh[r, 0] = h * B[r, 0]
+        Eh[r, 1] = h * B[r, 1]
+        Eh[r, 2] = h * c[r]
+    T = np.empty((6, 9))
+    _taylor(Ah, Eh, 4 if method == 1 else ZOH_DEGREE, T)
+    W = np.empty((6, 9))
+    for _ in range(s):  # E^2 = [[Phi, G], [0, I]]^2: top rows Phi [Phi, G] + [0, G]
+        for r in range(6):
+            for j in range(9):
+                acc = T[r, j] if j >= 6 else 0.0
+                for l in range(6):
+                    acc += T[r, l] * T[l, j]
+                W[r, j] = acc
+        for r in range(6):
+            for j in range(9):
+                T[r, j] = W[r, j]
+    for r in range(6):
+        for j in range(6):
+            Ad[r, j] = T[r, j]
+        Bd[r, 0] = T[r, 6]
+        Bd[r, 1] = T[r, 7]
+        cd[r] = T[r, 8]
+
+
+def discretise_arrays(A, B, c, ts, method):
+    """The numpy twin of :func:`discretise` on a horizon's arrays (A (N, 6, 6), B (N, 6, 2), c
+    (N, 6)): the same series and scaling, as batched matrix products; returns (Ad, Bd, cd)."""
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    c = np.asarray(c, dtype=float)
+    N = A.shape[0]
+    code = DISCRETISATIONS.index(method) if isinstance(method, str) else int(method)
+    if code == 0:
+        return np.eye(6) + ts * A, ts * B, ts * c
+    s = np.zeros(N, dtype=int)
+    if code == 2:
+        nrm = np.abs(A).sum(axis=1).max(axis=1) * ts
+        while True:
+            big = (nrm > ZOH_THETA) & (s < 64)
+            if not big.any():
+                break
+            nrm = np.where(big, nrm * 0.5, nrm)
+            s += big
+    h = ts / (2.0 ** s)
+    Ah = A * h[:, None, None]
+    Eh = np.concatenate([B, c[:, :, None]], axis=2) * h[:, None, None]
+    I9 = np.zeros((6, 9))
+    I9[:, :6] = np.eye(6)
+    Z = np.zeros((N, 6, 9))
+    T = np.broadcast_to(I9, (N, 6, 9)).copy()
+    for k in range(4 if code == 1 else ZOH_DEGREE, 0, -1):
+        Z[:, :, 6:] = Eh
+        Z[:, :, :6] = 0.0
+        T = (Z + Ah @ T) * (1.0 / k) + I9
+    for m in range(int(s.max()) if N else 0):
+        sq = s > m
+        Z[:, :, :6] = 0.0
+        Z[:, :, 6:] = T[:, :, 6:]
+        T2 = Z + T[:, :, :6] @ T
+        T = np.where(sq[:, None, None], T2, T)
+    return T[:, :, :6].copy(), T[:, :, 6:8].copy(), T[:, :, 8].copy()

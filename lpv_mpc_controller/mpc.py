@@ -2,9 +2,10 @@
 
 All formulations share one QP: decisions are the input increments du over the control horizon
 Nc (thesis 4.3-4.7, state augmented with the previous input) plus three slack variables for the
-soft state constraints; the prediction over Np steps is the Euler-discretised model
-x_{i+1} = Ad_i x_i + Bd_i u_i + c_i. The formulations differ only in where (Ad_i, Bd_i, c_i) come
-from:
+soft state constraints; the prediction over Np steps is the discretised model
+x_{i+1} = Ad_i x_i + Bd_i u_i + c_i. The formulations differ only in where the continuous model of
+each step (A_i, B_i, c_i) comes from; ``MPCSettings.discretisation`` says how it is discretised
+(euler, the thesis's: Ad = I + Ts A; rk4; zoh, exact: :func:`model.discretise`, docs/prediction.md):
 
 - ``lpv-thesis``: thesis LPV factorisation A(Vx, Vy, psi, delta), B(delta), c = 0, scheduled on the
   previous step's prediction shifted by one step (first point: the current state).
@@ -14,7 +15,8 @@ from:
 - ``ltv``: one Jacobian linearisation at the current state and last input, with affine term.
 - ``lti``: one fixed linearisation for the whole run (the thesis's "Linear MPC").
 - ``nmpc``: re-linearise along the nonlinear predicted trajectory and re-solve until the input
-  plan converges (sequential QP on the nonlinear Euler horizon problem).
+  plan converges (sequential QP on the nonlinear horizon problem: Euler, RK4 or exponential-Euler
+  steps of the nonlinear model per the discretisation).
 
 OSQP is set up once; afterwards only values are updated in place (fixed sparsity). Solves are
 warm-started from the shifted previous plan. A QP that fails is counted and answered by the
@@ -37,7 +39,7 @@ import scipy.sparse as sp
 from av_plant_sim.vehicle import rhs
 from lpv_mpc_av.params import ControllerConfig
 from lpv_mpc_controller import kernels, model
-from lpv_mpc_controller.prediction import jacobians
+from lpv_mpc_controller.prediction import jacobians, lpv_matrices
 
 _S = osqp.SolverStatus
 _SOLVED = {_S.OSQP_SOLVED, _S.OSQP_SOLVED_INACCURATE}
@@ -57,6 +59,7 @@ _TIME_LIMIT = int(_S.OSQP_TIME_LIMIT_REACHED)
 I6 = np.eye(6)
 _lpv_arrays = model.vectorised(model.lpv)
 _heading_arrays = model.vectorised(model.heading)
+_rk4_clamped = model.vectorised(model.rk4_clamped)
 
 
 @dataclass(slots=True)
@@ -154,6 +157,8 @@ class MPC:
         self.c = cfg.constraints
         s = cfg.mpc
         self.N, self.Nc, self.ts = s.horizon, s.control_horizon, s.ts
+        self.discretisation = s.discretisation  # euler | rk4 | zoh (model.discretise)
+        self._disc = model.DISCRETISATIONS.index(s.discretisation)
         self.formulation = cfg.formulation
         self.nd = 2 * self.Nc
         self.nz = self.nd + 3
@@ -249,7 +254,7 @@ class MPC:
         self._z0 = ws.z0
         p = self.p
         ws.vp[:] = (p.mass, p.inertia_z, p.cornering_front, p.cornering_rear, p.lf, p.lr, p.mu * p.g)
-        ws.lim[:] = (c.vx_min, c.vx_max, c.vy_ratio, c.accel_min, c.accel_max, c.delta_max, self.ts)
+        ws.lim[:] = (c.vx_min, c.vx_max, c.vy_ratio, c.accel_min, c.accel_max, c.delta_max, self.ts, self._disc)
         self.dscale[:] = np.tile([c.ddelta_max, c.daccel_max], Nc)
         Mt = self.Mt
         Mt[np.arange(nd), np.arange(nd)] = 1.0
@@ -322,9 +327,18 @@ class MPC:
         f0 = np.array(rhs(x_op[0], u_op[0], self.p))
         c0 = f0 - Jx[0] @ x_op[0] - Ju[0] @ u_op[0]
         self.operating_point = (x_op[0].copy(), u_op[0].copy())
-        self.A[:] = I6 + self.ts * Jx[0]
-        self.B[:] = self.ts * Ju[0]
-        self.cvec[:] = self.ts * c0
+        self._set_affine(Jx[0], Ju[0], c0)
+
+    def _set_affine(self, Jx, Ju, c0):
+        """The whole horizon's model: the continuous affine model x' = Jx x + Ju u + c0,
+        discretised (euler: I + Ts Jx, Ts Ju, Ts c0, as always; rk4 / zoh: model.discretise_arrays)."""
+        if self._disc == 0:
+            self.A[:] = I6 + self.ts * Jx
+            self.B[:] = self.ts * Ju
+            self.cvec[:] = self.ts * c0
+            return
+        Ad, Bd, cd = model.discretise_arrays(Jx[None], Ju[None], c0[None], self.ts, self._disc)
+        self.A[:], self.B[:], self.cvec[:] = Ad[0], Bd[0], cd[0]
 
     @staticmethod
     def _osqp_time_limit(budget_s: float) -> float:
@@ -385,12 +399,22 @@ class MPC:
     def _lpv_model_numpy(self, x0, u_prev, heading: bool):
         """Reference implementation of :meth:`_lpv_model`: :func:`model.lpv` (the model's one
         definition) called on the whole horizon's arrays, scaled by Ts, placed into Ad = I + Ts A
-        and Bd = Ts B; a test checks it against the kernels."""
+        and Bd = Ts B (euler); rk4 / zoh: A, B, c themselves, discretised by
+        :func:`model.discretise_arrays`. A test checks it against the kernels."""
         self._schedule(x0, u_prev)
         sx = self.sched_x
         ts, N = self.ts, self.N
         vx, vy, psi = sx[:, 0], sx[:, 1], sx[:, 2]
         d = self.sched_u[:, 0]
+        if self._disc != 0:
+            Ac, Bc = lpv_matrices(vx, vy, psi, d, self.p)
+            cc = np.zeros((N, 6))
+            if heading:
+                h4, h5 = _heading_arrays(vx, vy, psi)
+                Ac[:, 4, 2], Ac[:, 5, 2] = h4, h5
+                cc[:, 4], cc[:, 5] = -h4 * psi, -h5 * psi
+            self.A[:], self.B[:], self.cvec[:] = model.discretise_arrays(Ac, Bc, cc, ts, self._disc)
+            return
         (a00, a01, a03, a11, a13, a31, a33, a40, a41, a50, a51,
          b00, b10, b30) = _lpv_arrays(vx, vy, psi, d, self._P, ts)
         v = self._lpv_vals
@@ -416,10 +440,15 @@ class MPC:
         self._lpv_bvals = np.zeros((3, self.N))
 
     def _linearise_along(self, xs, us):
-        """Ad, Bd, c of the Euler model linearised along states xs (N, 6) and inputs us (N, 2)."""
+        """Ad, Bd of the model linearised along states xs (N, 6) and inputs us (N, 2), discretised
+        (written into the model arrays)."""
         xl = xs.copy()
         np.maximum(xl[:, 0], self.c.vx_min, out=xl[:, 0])
         Jx, Ju = jacobians(xl, us, self.p, self.A, self.B)
+        if self._disc != 0:
+            Ad, Bd, _ = model.discretise_arrays(Jx, Ju, np.zeros((len(xs), 6)), self.ts, self._disc)
+            self.A[:], self.B[:] = Ad, Bd
+            return self.A, self.B
         Jx *= self.ts
         Jx += I6
         Ju *= self.ts
@@ -434,9 +463,7 @@ class MPC:
         Jx, Ju = jacobians(x, u, self.p)
         f0 = np.array(rhs(x[0], u[0], self.p))
         c0 = f0 - Jx[0] @ x[0] - Ju[0] @ u[0]
-        self.A[:] = I6 + self.ts * Jx[0]
-        self.B[:] = self.ts * Ju[0]
-        self.cvec[:] = self.ts * c0
+        self._set_affine(Jx[0], Ju[0], c0)
 
     # ------------------------------------------------------------------ QP
     def _condense(self, x0, u_prev):
@@ -648,7 +675,9 @@ class MPC:
         return self._finish(ext.solution.x, info, u_prev, t0, info.iter, info.solve_time, info.update_time, 1)
 
     def _rollout(self, x0, u_plan):
-        """Nonlinear Euler rollout of the controller model (what nmpc's horizon problem uses)."""
+        """Nonlinear rollout of the controller model (what nmpc's horizon problem uses): euler
+        x + Ts f, rk4 one classical RK4 step, zoh the exact discretisation of the affine model at
+        each point (kernels.rollout)."""
         N, ts, p = self.N, self.ts, self.p
         if self.compiled:
             xs = np.empty((N + 1, 6))
@@ -658,6 +687,21 @@ class MPC:
         xs[0] = x0
         x = tuple(x0)
         vmin = self.c.vx_min
+        if self._disc == 1:
+            for i in range(N):
+                x = _rk4_clamped(*x, float(u_plan[i][0]), float(u_plan[i][1]), ts, vmin, self._P)
+                xs[i + 1] = x
+            return xs
+        if self._disc == 2:
+            for i in range(N):
+                xi = xs[i:i + 1].copy()
+                xi[0, 0] = max(xi[0, 0], vmin)
+                ui = np.asarray(u_plan[i], dtype=float).reshape(1, 2)
+                Jx, Ju = jacobians(xi, ui, p)
+                c0 = np.array(rhs(xi[0], ui[0], p)) - Jx[0] @ xs[i] - Ju[0] @ ui[0]
+                Ad, Bd, cd = model.discretise_arrays(Jx, Ju, c0[None], ts, 2)
+                xs[i + 1] = Ad[0] @ xs[i] + Bd[0] @ ui[0] + cd[0]
+            return xs
         for i in range(N):
             xe = (max(x[0], vmin),) + x[1:]
             dx = rhs(xe, u_plan[i], p)
