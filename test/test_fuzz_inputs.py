@@ -320,7 +320,7 @@ def check_yaml_file(path):
         elif isinstance(out, P.ControllerConfig):
             import dataclasses
             for part in (out.mpc, out.constraints, out.vehicle):
-                assert all(math.isfinite(v) for v in dataclasses.asdict(part).values())
+                assert all(math.isfinite(v) for v in dataclasses.asdict(part).values() if not isinstance(v, str))
 
 
 @FUZZ

@@ -175,3 +175,44 @@ def test_weights_changed_at_run_time_reach_the_compiled_qp():
     for name in ("Px", "q"):
         b = getattr(ref_impl, name)
         assert np.allclose(getattr(fast, name), b, rtol=0, atol=1e-9 * max(1.0, float(np.max(np.abs(b))))), name
+
+
+@needs_numba
+@pytest.mark.parametrize("disc", ["rk4", "zoh"])
+@pytest.mark.parametrize("formulation", CONTROLLERS)
+def test_compiled_equals_numpy_for_each_discretisation(formulation, disc):
+    """rk4 / zoh (model.discretise and its numpy twin model.discretise_arrays): same model and QP
+    data from both paths; the denser Ad takes the kernels' full product (_off_pattern)."""
+    cfg, points = states_along("u_shape", formulation, n=4)
+    cfg = cfg.replace(mpc=dataclasses.replace(cfg.mpc, discretisation=disc, nmpc_max_iter=1))
+    fast, ref_impl = MPC(cfg, compiled=True), MPC(cfg, compiled=False)
+    if formulation == "lti":
+        for m in (fast, ref_impl):
+            m.set_operating_point([15.0, 0, 0, 0, 0, 0], [0.0, 0.2])
+    for x, u_prev, ref, *prev in points:
+        for m in (fast, ref_impl):
+            load(m, prev)
+            m.step(x, u_prev, ref)
+        for name in QP_DATA + ("A", "B", "cvec"):
+            a, b = getattr(fast, name), getattr(ref_impl, name)
+            scale = max(1.0, float(np.max(np.abs(b[np.abs(b) < 1e29]))))
+            assert np.allclose(a, b, rtol=0, atol=1e-9 * scale), (name, float(np.max(np.abs(a - b))))
+        assert fast.A[0, 2, 1] != 0.0 and kernels._off_pattern(fast.A[0])  # denser than Euler's
+
+
+@needs_numba
+@pytest.mark.parametrize("disc", ["rk4", "zoh"])
+def test_compiled_rollout_equals_numpy_rollout_for_each_discretisation(disc):
+    """nmpc's rollout with rk4 (classical RK4 of f) and zoh (exact step of the local affine model),
+    Vx clamped inside f, including a plan that brakes below vx_min."""
+    cfg = thesis_preset("u_shape", "nmpc")
+    cfg = cfg.replace(mpc=dataclasses.replace(cfg.mpc, discretisation=disc))
+    fast, ref_impl = MPC(cfg, compiled=True), MPC(cfg, compiled=False)
+    rng = np.random.default_rng(2)
+    u_plan = np.column_stack([rng.uniform(-0.3, 0.3, cfg.mpc.horizon), np.full(cfg.mpc.horizon, -4.0)])
+    x0 = np.array([1.5, 0.2, 0.3, 0.05, 10.0, -3.0])
+    a, b = fast._rollout(x0, u_plan), ref_impl._rollout(x0, u_plan)
+    assert a[-1, 0] < cfg.constraints.vx_min  # the clamp was exercised
+    assert np.allclose(a, b, rtol=0, atol=1e-11)
+    euler = MPC(thesis_preset("u_shape", "nmpc"), compiled=True)._rollout(x0, u_plan)
+    assert np.max(np.abs(a - euler)) > 1e-4  # the discretisation reached the rollout
