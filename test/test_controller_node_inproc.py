@@ -141,3 +141,19 @@ def test_future_state_does_not_move_the_latest_stamp(make):
     assert "all refused" in node.missing_inputs()
     node.consider_state(state(now))
     assert node.latest_stamp == now and node.latest.t_ns == now
+
+
+def test_discretisation_parameter_reaches_the_mpc(make):
+    """``discretisation`` (config/controller.yaml, read-only) is declared from MPCSettings and
+    reaches the controller's MPC; a value not among its choices is a configuration error."""
+    from lpv_mpc_av.ros_params import ConfigError
+    node = make(discretisation="rk4")
+    assert node.cfg.mpc.discretisation == "rk4" and node.core.mpc.discretisation == "rk4"
+    assert node.get_parameter("discretisation").value == "rk4"
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "0")))
+    try:
+        with pytest.raises(ConfigError, match="discretisation"):
+            N.ControllerNode(ctx, None, parameter_overrides=[Parameter("discretisation", value="rk45")])
+    finally:
+        rclpy.try_shutdown(context=ctx)
