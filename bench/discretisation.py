@@ -47,7 +47,8 @@ def main():
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"kernels: {'numba' if kernels.AVAILABLE else 'numpy'}")
     if args.scenarios:
-        print("\n| scenario | discretisation | cross-track RMS [m] | cross-track max [m] | fitness | QP failures | outcome |")
+        print("\n| scenario | discretisation | cross-track RMS [m] | cross-track max [m] | fitness | QP failures "
+              "| outcome |")
         print("|---|---|---:|---:|---:|---:|---|")
         for sc in args.scenarios.split(","):
             for d in discs:

@@ -5,9 +5,9 @@ that OSQP solves in tens of microseconds, so Python, not OSQP, dominated the ste
 do the same arithmetic in two compiled calls per QP:
 
 - :func:`step_assemble` (``lpv``, ``lpv-thesis``, ``ltv``, ``lti``): the step's model (for the LPV
-  forms: scheduling on the shifted previous prediction, Ad = I + Ts A(sched), Bd = Ts B(sched),
-  with the heading columns and their affine term for ``lpv``), the shifted warm start, then
-  :func:`assemble`'s work;
+  forms: scheduling on the shifted previous prediction, A(sched), B(sched) with the heading
+  columns and their affine term for ``lpv``, discretised: euler Ad = I + Ts A, Bd = Ts B, or rk4 /
+  zoh by model.discretise), the shifted warm start, then :func:`assemble`'s work;
 - :func:`assemble` (every formulation, model given): free response and sensitivity of the
   prediction to the scaled increments w = du / du_max, Hessian 2 G'QG + 2R, gradient, the
   prediction-dependent constraint rows and bounds, the warm start, and the gather into OSQP's
@@ -17,16 +17,17 @@ do the same arithmetic in two compiled calls per QP:
   rollout plus re-linearisation of ``nmpc``.
 
 The vehicle model is not written here: the kernels call :mod:`lpv_mpc_controller.model`'s
-compiled functions (rhs, lpv, heading, jacobian), the model's one definition.
+compiled functions (rhs, lpv, heading, jacobian, rk4_clamped, discretise), the model's one
+definition.
 
 All persistent arrays live in one float workspace and one int workspace (:class:`Workspace`);
 the MPC holds named numpy views into them, so a kernel call unboxes a handful of arguments
 instead of thirty (numba's per-argument cost is about 50 ns). The sensitivity is lower
 block-triangular (step i depends on the increments 0..min(i, Nc-1)) and the bicycle model's
-Ad has a fixed pattern of structural zeros; the loops skip both (a step whose Ad breaks the
-pattern is multiplied in full). Results agree with the numpy path to rounding (a test checks
-1e-9) and are deterministic. ``LPV_MPC_KERNELS=numpy`` selects the numpy path; so does a
-missing numba. Compiled code is cached on disk (numba ``cache=True``): only the first process
+Euler Ad has a fixed pattern of structural zeros; the loops skip both (a step whose Ad breaks the
+pattern, as the rk4 and zoh discretisations' do, is multiplied in full). Results agree with the
+numpy path to rounding (a test checks 1e-9) and are deterministic. ``LPV_MPC_KERNELS=numpy``
+selects the numpy path; so does a missing numba. Compiled code is cached on disk (numba ``cache=True``): only the first process
 on a machine pays the compilation, a few seconds.
 """
 from __future__ import annotations
@@ -80,8 +81,8 @@ class Workspace:
     kernels read (they find the parts through the offsets in the ``dims`` header, so a call
     allocates nothing). ``apos[k, i, a]`` is the position in ``Ax`` of soft block k, step i,
     increment a. ``vp`` = (m, Iz, Cf, Cr, lf, lr, mu g); ``lim`` = (vx_min, vx_max, Vy ratio,
-    accel_min, accel_max, delta_max, Ts, discretisation code: model.DISCRETISATIONS' index); ``dims`` = (N, Nc, nz, m, nP, nA, first delta row,
-    first soft row), then the offsets.
+    accel_min, accel_max, delta_max, Ts, discretisation: its index in model.DISCRETISATIONS);
+    ``dims`` = (N, Nc, nz, m, nP, nA, first delta row, first soft row), then the offsets.
     """
 
     def __init__(self, N, Nc, nz, m, nP, nA, r_delta, r_soft):
@@ -424,9 +425,9 @@ def finish(ws, wi, z, u_prev, out):
 @_jit
 def _linearise_point(ws, wi, Ad, Bd, cd, vx, vy, psi, r, d, a, xa, clamp_affine):
     """(Ad, Bd, cd) (6 x 6, 6 x 2, 6: row i of the model arrays, or scratch) of the affine model
-    x' = df/dx x + df/du u + (f - df/dx xa - df/du u) at (x, u) with Vx clamped to vx_min (xa: the state itself, clamped when clamp_affine),
-    discretised: euler Ad = I + Ts df/dx, Bd = Ts df/du, c = Ts (f - df/dx xa - df/du u); rk4 /
-    zoh by model.discretise. f and df/dx, df/du from model.rhs and model.jacobian."""
+    x' = df/dx x + df/du u + (f - df/dx xa - df/du u) at (x, u) with Vx clamped to vx_min (xa: the
+    state itself, clamped when clamp_affine), discretised: euler Ad = I + Ts df/dx, Bd = Ts df/du,
+    c = Ts (f - df/dx xa - df/du u); rk4 / zoh by model.discretise. f and df/dx, df/du from model.rhs and model.jacobian."""
     o = _foff(wi)
     vp = ws[o[F_VP]:o[F_VP + 1]]
     ts, vx_min = ws[o[F_LIM] + 6], ws[o[F_LIM]]
