@@ -132,6 +132,7 @@ def _lpv_model(ws, wi, x0, u_prev, prev_x, prev_u, has_prev, heading):
         Ac, Bc, cc = np.zeros((6, 6)), np.zeros((6, 2)), np.zeros(6)
         Ac[2, 3] = 1.0
         Bc[0, 1] = 1.0
+        scratch = np.empty((4, 6, 9))
     for i in range(N):
         # scheduling: the previous prediction shifted by one step; the first point is the state
         if has_prev and i > 0:
@@ -152,7 +153,7 @@ def _lpv_model(ws, wi, x0, u_prev, prev_x, prev_u, has_prev, heading):
         vx, vy, psi, d = sx[i, 0], sx[i, 1], sx[i, 2], su[i, 0]
         if disc != 0:
             _lpv_continuous(vx, vy, psi, d, P, heading, Ac, Bc, cc)
-            model.discretise(Ac, Bc, cc, ts, disc, A[i], B[i], cvec[i])
+            model.discretise_into(Ac, Bc, cc, ts, disc, A[i], B[i], cvec[i], scratch)
             continue
         # euler: Ad = I + Ts A(sched), Bd = Ts B(sched): model.lpv's entries scaled by Ts
         (a00, a01, a03, a11, a13, a31, a33, a40, a41, a50, a51,

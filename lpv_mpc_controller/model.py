@@ -226,30 +226,43 @@ ZOH_THETA = 0.5
 
 
 @_jit
-def _taylor(Ah, Eh, q, T):
+def _taylor(Ah, Eh, q, T, W):
     """T (6 x 9) = top rows of sum_{k=0..q} (M h)^k / k!, M h = [[Ah, Eh], [0, 0]] (Eh: 6 x 3
-    = h [B, c]), by Horner: T <- [I, 0] + (M h / k) [T; 0, I] for k = q..1."""
-    W = np.empty((6, 9))
+    = h [B, c]), by Horner: T <- [I, 0] + (M h / k) [T; 0, I] for k = q..1 (W: scratch). The
+    structural zeros of Ah are skipped (adding their zero products would not change a bit)."""
     for r in range(6):
         for j in range(9):
             T[r, j] = 1.0 if j == r else 0.0
     for k in range(q, 0, -1):
         ik = 1.0 / k
         for r in range(6):
-            for j in range(9):
-                s = Eh[r, j - 6] if j >= 6 else 0.0
-                for l in range(6):
-                    s += Ah[r, l] * T[l, j]
-                W[r, j] = s * ik
+            for j in range(6):
+                W[r, j] = 0.0
+            W[r, 6] = Eh[r, 0]
+            W[r, 7] = Eh[r, 1]
+            W[r, 8] = Eh[r, 2]
+            for l in range(6):
+                a = Ah[r, l]
+                if a != 0.0:
+                    for j in range(9):
+                        W[r, j] += a * T[l, j]
         for r in range(6):
             for j in range(9):
-                T[r, j] = W[r, j] + (1.0 if j == r else 0.0)
+                T[r, j] = W[r, j] * ik + (1.0 if j == r else 0.0)
 
 
 @_jit
 def discretise(A, B, c, ts, method, Ad, Bd, cd):
     """(Ad, Bd, cd) of the frozen continuous model (A 6 x 6, B 6 x 2, c 6) over one step ts:
-    method 1 ``rk4``, 2 ``zoh``, 0 ``euler`` (I + ts A, ts B, ts c); see DISCRETISATIONS."""
+    method 1 ``rk4``, 2 ``zoh``, 0 ``euler`` (I + ts A, ts B, ts c); see DISCRETISATIONS. The
+    outputs may be the inputs themselves (everything is read before anything is written)."""
+    discretise_into(A, B, c, ts, method, Ad, Bd, cd, np.empty((4, 6, 9)))
+
+
+@_jit
+def discretise_into(A, B, c, ts, method, Ad, Bd, cd, S):
+    """:func:`discretise` with its scratch S (4, 6, 9) given (a caller discretising a whole
+    horizon allocates it once)."""
     if method == 0:
         for r in range(6):
             for j in range(6):
@@ -273,24 +286,26 @@ def discretise(A, B, c, ts, method, Ad, Bd, cd):
             nrm *= 0.5
             s += 1
         h = ts / (2.0 ** s)
-    Ah = np.empty((6, 6))
-    Eh = np.empty((6, 3))
+    Ah, Eh, T, W = S[0], S[1], S[2], S[3]
     for r in range(6):
         for j in range(6):
             Ah[r, j] = h * A[r, j]
         Eh[r, 0] = h * B[r, 0]
         Eh[r, 1] = h * B[r, 1]
         Eh[r, 2] = h * c[r]
-    T = np.empty((6, 9))
-    _taylor(Ah, Eh, 4 if method == 1 else ZOH_DEGREE, T)
-    W = np.empty((6, 9))
+    _taylor(Ah, Eh, 4 if method == 1 else ZOH_DEGREE, T, W)
     for _ in range(s):  # E^2 = [[Phi, G], [0, I]]^2: top rows Phi [Phi, G] + [0, G]
         for r in range(6):
-            for j in range(9):
-                acc = T[r, j] if j >= 6 else 0.0
-                for l in range(6):
-                    acc += T[r, l] * T[l, j]
-                W[r, j] = acc
+            for j in range(6):
+                W[r, j] = 0.0
+            W[r, 6] = T[r, 6]
+            W[r, 7] = T[r, 7]
+            W[r, 8] = T[r, 8]
+            for l in range(6):
+                a = T[r, l]
+                if a != 0.0:
+                    for j in range(9):
+                        W[r, j] += a * T[l, j]
         for r in range(6):
             for j in range(9):
                 T[r, j] = W[r, j]
