@@ -6,8 +6,12 @@ loop of ``lpv-mpc sim --preset default --discretisation D`` (config/controller.y
 Nc = 15, its weights; only the discretisation changes), and prints cross-track RMS / max, the
 closed-loop fitness and the QP failures. Part 2 times the controller step on one scenario,
 interleaved: ``--rounds`` rounds, each running every discretisation once, so a slow spell of the
-machine falls on all of them; it prints the median and p99 step over all rounds and their ratios
-to euler's.
+machine falls on all of them; it prints the median, p90 and p99 step over all rounds, the median
+time outside OSQP's solve (model, condensing, QP assembly, data update, plan: what the
+discretisation changes) and OSQP's iterations, with ratios to euler's. Part 3 times the compiled
+kernels alone (``kernels.lpv_model``: scheduling and model; ``kernels.step_assemble``: model,
+condensing and QP assembly) at one state of the timing scenario, the minimum over 15 interleaved
+repetitions of 300 calls (the least disturbed by the machine's other load).
 Usage: python bench/discretisation.py [--scenarios ramp,parabola,u_shape,lane_change]
        [--discretisations euler,rk4,zoh] [--controller lpv] [--rounds 3] [--timing-scenario u_shape]
 """
@@ -38,6 +42,7 @@ def main():
     ap.add_argument("--weights", default=None, help="as lpv-mpc sim --weights (default: config/controller.yaml's)")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved timing rounds (0: no timing)")
     ap.add_argument("--timing-scenario", default="u_shape")
+    ap.add_argument("--kernels", type=int, default=15, help="repetitions of the kernel timing (0: none)")
     args = ap.parse_args()
     discs = [d.strip() for d in args.discretisations.split(",") if d.strip()]
     from lpv_mpc_controller import kernels
@@ -56,22 +61,77 @@ def main():
                 m = r.metrics
                 print(f"| {sc} | {d} | {m['cross_track_rms_m']:.4f} | {m['cross_track_max_m']:.4f} | "
                       f"{m['fitness']:.3f} | {m['qp_failures']} | {r.aborted or 'completed'} |", flush=True)
-    if args.rounds <= 0:
-        return
+    if args.rounds > 0:
+        timing(args, discs)
+    if args.kernels > 0 and args.controller in ("lpv", "lpv-thesis"):
+        kernel_timing(args, discs)
+
+
+def kernel_timing(args, discs):
+    import time
+    from lpv_mpc_controller import kernels
+    from lpv_mpc_controller.mpc import MPC
+    from lpv_mpc_controller.core import ControllerCore
+    from reference_publisher.sampling import sample_waypoints
+    cfg = config(args.controller, discs[0], args.weights, args.timing_scenario)
+    ref = make_reference(args.timing_scenario)
+    core = ControllerCore(cfg)
+    wp = sample_waypoints(ref, 0, 4000, cfg.mpc.ts_ns)
+    x = ref.initial_state()
+    for k in range(900):  # 45 s into the scenario (the U-shape is in its turn from 40 s)
+        cmd = core.compute(k * cfg.mpc.ts_ns, x, wp)
+        x = cmd.result.x_pred[1]
+    x0, u0, href = x, core.u_prev.copy(), cmd.ref
+    heading = args.controller == "lpv"
+    ms = {}
+    for d in discs:
+        m = MPC(config(args.controller, d, args.weights, args.timing_scenario))
+        m.step(x0, u0, href)
+        ms[d] = m
+    best = {d: [np.inf, np.inf] for d in discs}
+    code = kernels.MODELS[args.controller]
+    for _ in range(args.kernels):
+        for d, m in ms.items():
+            ws, px, pu, du = m.ws, m.prev_x_pred, m.prev_u_plan, m.prev_du
+            t = time.perf_counter()
+            for _ in range(300):
+                kernels.lpv_model(ws.f, ws.i, x0, u0, px, pu, True, heading)
+            best[d][0] = min(best[d][0], (time.perf_counter() - t) / 300)
+            t = time.perf_counter()
+            for _ in range(300):
+                kernels.step_assemble(ws.f, ws.i, x0, u0, href, px, pu, du, True, code)
+            best[d][1] = min(best[d][1], (time.perf_counter() - t) / 300)
+    print(f"\ncompiled kernels, {args.timing_scenario} at t = 45 s, minimum of {args.kernels} x 300 calls")
+    print("| discretisation | lpv_model [us] | step_assemble [us] | step_assemble / euler's |")
+    print("|---|---:|---:|---:|")
+    for d in discs:
+        print(f"| {d} | {best[d][0] * 1e6:.1f} | {best[d][1] * 1e6:.1f} | {best[d][1] / best[discs[0]][1]:.2f} |")
+
+
+def timing(args, discs):
     steps = {d: [] for d in discs}
+    outside = {d: [] for d in discs}
+    iters = {d: [] for d in discs}
     ref = make_reference(args.timing_scenario)
     for _ in range(args.rounds):
         for d in discs:
             r = simulate(ref, config(args.controller, d, args.weights, args.timing_scenario), compute_metrics=False)
             steps[d].append(np.asarray(r.step_s) * 1e3)
+            outside[d].append((np.asarray(r.step_s) - np.asarray(r.qp_solve_s)) * 1e6)
+            iters[d].append(np.asarray(r.qp_iter))
     print(f"\nstep time, {args.timing_scenario}, {args.rounds} interleaved rounds")
-    print("| discretisation | steps | step median [ms] | step p99 [ms] | median / euler's | p99 / euler's |")
-    print("|---|---:|---:|---:|---:|---:|")
+    print("| discretisation | steps | step median [ms] | p90 [ms] | p99 [ms] | median / euler's | p90 / euler's | "
+          "p99 / euler's | outside the solve, median [us] | / euler's | OSQP iterations, median |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     base = np.concatenate(steps[discs[0]])
+    base_out = np.median(np.concatenate(outside[discs[0]]))
     for d in discs:
         s = np.concatenate(steps[d])
-        print(f"| {d} | {len(s)} | {np.median(s):.3f} | {np.percentile(s, 99):.3f} | "
-              f"{np.median(s) / np.median(base):.2f} | {np.percentile(s, 99) / np.percentile(base, 99):.2f} |")
+        o = np.median(np.concatenate(outside[d]))
+        q = [np.percentile(s, p) / np.percentile(base, p) for p in (50, 90, 99)]
+        print(f"| {d} | {len(s)} | {np.median(s):.3f} | {np.percentile(s, 90):.3f} | {np.percentile(s, 99):.3f} | "
+              f"{q[0]:.2f} | {q[1]:.2f} | {q[2]:.2f} | {o:.1f} | {o / base_out:.2f} | "
+              f"{np.median(np.concatenate(iters[d])):.0f} |")
 
 
 if __name__ == "__main__":
