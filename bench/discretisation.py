@@ -4,7 +4,8 @@ test: prints figures; docs/prediction.md quotes them).
 Part 1 runs each scenario with each discretisation through :func:`lpv_mpc_av.sim.simulate`, the
 loop of ``lpv-mpc sim --preset default --discretisation D`` (config/controller.yaml: Np = 30,
 Nc = 15, its weights; only the discretisation changes), and prints cross-track RMS / max, the
-closed-loop fitness and the QP failures. Part 2 times the controller step on one scenario,
+closed-loop fitness, the QP failures and the largest one-step prediction error of Vy and the yaw
+rate (the MPC's x_pred[1] against the plant's next state). Part 2 times the controller step on one scenario,
 interleaved: ``--rounds`` rounds, each running every discretisation once, so a slow spell of the
 machine falls on all of them; it prints the median, p90 and p99 step over all rounds, the median
 time outside OSQP's solve (model, condensing, QP assembly, data update, plan: what the
@@ -53,18 +54,40 @@ def main():
           f"kernels: {'numba' if kernels.AVAILABLE else 'numpy'}")
     if args.scenarios:
         print("\n| scenario | discretisation | cross-track RMS [m] | cross-track max [m] | fitness | QP failures "
-              "| outcome |")
-        print("|---|---|---:|---:|---:|---:|---|")
+              "| one-step error max: Vy [m/s], yaw rate [rad/s] | outcome |")
+        print("|---|---|---:|---:|---:|---:|---:|---|")
         for sc in args.scenarios.split(","):
             for d in discs:
-                r = simulate(make_reference(sc), config(args.controller, d, args.weights, sc))
+                r, preds = run_recording_predictions(make_reference(sc), config(args.controller, d, args.weights, sc))
                 m = r.metrics
+                err = np.array([np.abs(p[1] - r.states[k + 1]) for k, p in enumerate(preds)
+                                if p is not None and k + 1 < len(r.states)])
+                e = err.max(axis=0) if len(err) else np.full(6, np.nan)
                 print(f"| {sc} | {d} | {m['cross_track_rms_m']:.4f} | {m['cross_track_max_m']:.4f} | "
-                      f"{m['fitness']:.3f} | {m['qp_failures']} | {r.aborted or 'completed'} |", flush=True)
+                      f"{m['fitness']:.3f} | {m['qp_failures']} | {e[1]:.1e}, {e[3]:.1e} | "
+                      f"{r.aborted or 'completed'} |", flush=True)
     if args.rounds > 0:
         timing(args, discs)
     if args.kernels > 0 and args.controller in ("lpv", "lpv-thesis"):
         kernel_timing(args, discs)
+
+
+def run_recording_predictions(ref, cfg):
+    """simulate() and each step's predicted trajectory (None for a refused step)."""
+    from lpv_mpc_controller import core as core_mod
+    preds = []
+    orig = core_mod.ControllerCore.compute
+
+    def spy(self, *a, **k):
+        cmd = orig(self, *a, **k)
+        preds.append(None if cmd.result is None else cmd.result.x_pred.copy())
+        return cmd
+    core_mod.ControllerCore.compute = spy
+    try:
+        r = simulate(ref, cfg)
+    finally:
+        core_mod.ControllerCore.compute = orig
+    return r, preds
 
 
 def kernel_timing(args, discs):
