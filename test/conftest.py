@@ -23,6 +23,11 @@ for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 # domains, see test/domains.py).
 _base = os.environ.get(domains.ENV, "").strip()
 os.environ[domains.ENV] = str(domains.check_base(int(_base)) if _base else domains.default_base())
+# pytest-xdist: worker gwN inherits the session's base and takes the N-th block after it, so the
+# workers' nodes never share a domain (test/domains.py: worker_base)
+_worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+if _worker.startswith("gw") and _worker[2:].isdigit():
+    os.environ[domains.ENV] = str(domains.worker_base(int(os.environ[domains.ENV]), int(_worker[2:])))
 os.environ["ROS_DOMAIN_ID"] = str(domains.base())
 os.environ.pop("ROS_LOCALHOST_ONLY", None)
 

@@ -58,6 +58,19 @@ def default_base(pid: int | None = None, used: set[int] | None = None) -> int:
     return min(order, key=lambda b: len(used & set(range(b, b + SPAN))))
 
 
+def worker_base(session_base: int, worker: int) -> int:
+    """The base of pytest-xdist worker ``worker`` (0, 1, ...) of a session on ``session_base``:
+    the worker-th block after it, among BLOCKS when the session's base is one of them (wrapping
+    around), else ``worker`` spans of SPAN further on."""
+    if worker < 0:
+        raise ValueError(f"worker index {worker} < 0")
+    if session_base in BLOCKS:
+        if worker >= len(BLOCKS):
+            raise ValueError(f"at most {len(BLOCKS)} test workers: the ROS domains hold {len(BLOCKS)} blocks of {SPAN}")
+        return BLOCKS[(BLOCKS.index(session_base) + worker) % len(BLOCKS)]
+    return check_base(session_base + worker * SPAN)
+
+
 def base() -> int:
     """The session's base (conftest has put it in the environment)."""
     return check_base(int(os.environ[ENV]))

@@ -157,7 +157,9 @@ def test_topics_parameter_selects_what_is_recorded(tmp_path):
                     "/not/published")
     pub = _publisher(tmp_path, "--rate", RATE, "--sim-duration", 1, "--speed", 1,
                      "--wait-topics", "/vehicle/state")
-    published = last_json_with(pub, "published", timeout=60)["published"]
+    info = last_json_with(pub, "published", timeout=60)
+    assert info["acked"], "the recorder did not acknowledge every sample within the publisher's --ack-timeout"
+    published = info["published"]
     # acknowledged is not yet written: on a loaded machine the recorder may still be taking them
     # from its reader; wait (bounded) until its closed chunks hold every state, then stop it
     end = time.monotonic() + 60

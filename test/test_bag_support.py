@@ -38,7 +38,7 @@ def wait_for_text(proc: procs.ManagedProcess, text: str, timeout: float = 20.0) 
 
 
 def last_json_with(proc, key: str, timeout: float = 30.0) -> dict:
-    proc.wait(timeout=timeout)
+    proc.wait(timeout=patient(timeout))
     for d in reversed(proc.json_lines()):
         if key in d:
             return d

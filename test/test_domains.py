@@ -50,3 +50,15 @@ def test_caller_sets_the_base(tmp_path):
                         os.path.join(ROOT, "test", "test_domains.py::test_session_uses_the_block")],
                        cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
     assert r.returncode != 0 and "LPV_MPC_TEST_DOMAIN_BASE=200" in r.stdout + r.stderr
+
+
+def test_xdist_workers_get_disjoint_blocks():
+    for b in domains.BLOCKS:
+        bases = [domains.worker_base(b, w) for w in range(len(domains.BLOCKS))]
+        assert bases[0] == b and sorted(bases) == sorted(domains.BLOCKS)
+    # a caller's own base: whole spans further on, refused past the last domain
+    assert domains.worker_base(7, 1) == 7 + domains.SPAN
+    with pytest.raises(ValueError):
+        domains.worker_base(150, 2)
+    with pytest.raises(ValueError):
+        domains.worker_base(1, len(domains.BLOCKS))

@@ -80,7 +80,7 @@ class Probe(SpinningNode):
         self.statuses = []   # /diagnostics: (name, level, message, values)
         self.command_sub = self.node.create_subscription(JointState, self.topic["COMMAND"], self._on_command, deep)
         self.node.create_subscription(DiagnosticArray, self.topic["DEBUG"], self._on_diag, deep)
-        self.node.create_subscription(DiagnosticArray, C.DIAGNOSTICS, self._on_status, deep)
+        self.status_sub = self.node.create_subscription(DiagnosticArray, C.DIAGNOSTICS, self._on_status, deep)
 
     def _on_command(self, m):
         with self.lock:
@@ -111,8 +111,9 @@ class Probe(SpinningNode):
 
     def connected(self) -> bool:
         # matched, not only discovered: a command sent before the reader matches is lost
+        # (and /diagnostics: a one-off status, e.g. an ERROR event, is lost to a reader not yet matched)
         return (self.state_pub.get_subscription_count() >= 1 and self.path_pub.get_subscription_count() >= 1
-                and self.command_sub.get_publisher_count() >= 1)
+                and self.command_sub.get_publisher_count() >= 1 and self.status_sub.get_publisher_count() >= 1)
 
     def publish_state(self, t_ns, x, frame_id="map"):
         self.state_pub.publish(self.C.state_msg(t_ns, x, frame_id))

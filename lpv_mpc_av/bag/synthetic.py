@@ -60,6 +60,8 @@ def main(argv=None) -> int:
                         "volatile ones)")
     p.add_argument("--ack-every", type=int, default=0,
                    help="also wait for acks every N steps (slow: acks follow DDS heartbeats)")
+    p.add_argument("--ack-timeout", type=float, default=60.0,
+                   help="at the end, wait at most this long for every subscriber to acknowledge every sample")
     p.add_argument("--linger", type=float, default=0.0, help="seconds to stay up at the end")
     p.add_argument("--depth", type=int, default=0,
                    help="publisher history depth (default: every message of the run, so that "
@@ -182,10 +184,12 @@ def main(argv=None) -> int:
                 pub.wait_for_all_acked(Duration(seconds=5))
     wall = time.monotonic() - wall0
     print(json.dumps({"finished": True, "publish_s": wall}), flush=True)
-    for pub in pubs.values():
-        pub.wait_for_all_acked(Duration(seconds=5))
+    # every sample acknowledged before exiting: a reader that matched late (discovery is not
+    # symmetric; a loaded machine) is still repaired from the history, which goes with the process.
+    # Bounded; returns at once when all is acknowledged.
+    acked = all([pub.wait_for_all_acked(Duration(seconds=args.ack_timeout)) for pub in pubs.values()])
     print(json.dumps({"published": {resolved[k]: v for k, v in counts.items()}, "wall_s": wall,
-                      "steps": steps}), flush=True)
+                      "steps": steps, "acked": acked}), flush=True)
     if args.linger > 0:
         time.sleep(args.linger)
     node.destroy_node()
