@@ -177,12 +177,13 @@ class ControllerCore:
         if t_plan > t_ns:
             x = self.delay.predict_to(t_ns, x, t_plan)
         try:
-            (ref, flag), note = horizon_reference(waypoints, t_plan, s.ts_ns, s.horizon, x[2]), ""
-            if waypoints.kind == TIMED and not flag & IN_PAST:
-                # a timed path that asks for more than the model's domain is refused, not followed
-                problem = self.reference_domain_problem(ref)
-                if problem:
-                    return self.safe_command(problem)
+            if waypoints.kind == TIMED:  # an untimed path has no timing to sample (all stamps equal)
+                (ref, flag), note = horizon_reference(waypoints, t_plan, s.ts_ns, s.horizon, x[2]), ""
+                if not flag & IN_PAST:
+                    # a timed path that asks for more than the model's domain is refused, not followed
+                    problem = self.reference_domain_problem(ref)
+                    if problem:
+                        return self.safe_command(problem)
             if self.paths.handles(waypoints):  # untimed / infeasible timed: planned from the geometry
                 ref, flag, note = self.paths.horizon_reference(waypoints, x, x[2])
         except WaypointError as exc:

@@ -25,6 +25,7 @@ from scipy.interpolate import Akima1DInterpolator, CubicSpline
 from scipy.ndimage import uniform_filter1d
 from scipy.signal import savgol_filter
 
+from lpv_mpc_controller.model import COMPILED, _jit
 from reference_publisher.sampling import (EXTRAPOLATED, INFEASIBLE_TIMED, PATH_END, PLANNED, UNTIMED,
                                           WaypointError, Waypoints)
 
@@ -287,24 +288,14 @@ class PathPlan:
         the planned profile within the planning accelerations; past the end along the last tangent
         at the end speed (vx_min when stopping at the end)."""
         sg = self.geom.s
-        vg = self._v_list
-        last = len(vg) - 1
-        inv_h = 1.0 / self.h
         v = min(max(float(v0), self.v_min), self.v_max)
-        s = float(s0)
-        up, down = self.a_acc * ts, self.a_dec * ts
         s_h = np.empty(n)
         v_h = np.empty(n)
-        for i in range(n):
-            # the planned speed a step ahead (uniform grid: direct linear interpolation)
-            f = min(max((s + v * ts) * inv_h, 0.0), float(last))
-            j = min(int(f), last - 1)
-            vp = vg[j] + (f - j) * (vg[j + 1] - vg[j])
-            vn = min(max(vp, v - down), v + up)
-            s += 0.5 * (v + vn) * ts
-            v = vn
-            s_h[i] = s
-            v_h[i] = v
+        args = (float(s0), v, float(ts), self.a_acc * ts, self.a_dec * ts, 1.0 / self.h)
+        if COMPILED:
+            _speed_march(self.v, *args, s_h, v_h)
+        else:
+            speed_march_python(self._v_list, *args, s_h, v_h)
         x, y, psi, kap, _ = self.at(s_h)
         psi0 = float(np.interp(s0, sg, self.geom.psi))
         psi = psi + (psi_now + float(_wrap(psi0 - psi_now)) - psi0)
@@ -321,6 +312,26 @@ class PathPlan:
         elif s_h[-1] > self.length and not self.stop_at_end:
             flag |= EXTRAPOLATED
         return ref, flag
+
+
+def speed_march_python(vg, s, v, ts, up, down, inv_h, s_h, v_h):
+    """Arc length s_h and reference speed v_h over the horizon from (s, v): each step the speed
+    moves toward the planned profile vg (uniform grid, spacing 1 / inv_h) a step ahead, by at
+    most up / down; the reference of :func:`_speed_march` (compiled)."""
+    last = len(vg) - 1
+    for i in range(s_h.shape[0]):
+        # the planned speed a step ahead (uniform grid: direct linear interpolation)
+        f = min(max((s + v * ts) * inv_h, 0.0), float(last))
+        j = min(int(f), last - 1)
+        vp = vg[j] + (f - j) * (vg[j + 1] - vg[j])
+        vn = min(max(vp, v - down), v + up)
+        s += 0.5 * (v + vn) * ts
+        v = vn
+        s_h[i] = s
+        v_h[i] = v
+
+
+_speed_march = _jit(speed_march_python)  # the same code, compiled (the profile as an array)
 
 
 def planning_accels(constraints, ts: float, horizon: int) -> tuple[float, float]:
