@@ -1,72 +1,167 @@
-"""Controller step latency per formulation and horizon (not a test: prints figures).
+"""Controller step latency per formulation, horizon and solver variant (not a test: prints figures).
 
-For each controller and horizon Np = Nc in (10, 20, 40), runs the U-shape closed loop (thesis
-weights, Ts 0.05 s) and prints the median and p99 of the whole controller step (model evaluation,
-condensing, OSQP update, solve) next to OSQP's own solve time and its update time (data update with
-KKT refactorisation) measured in the same run, and the median time spent outside OSQP (model,
-condensing, QP assembly, plan, Python calls). "step / solve" is the ratio of the two medians;
-the per-step ratio pairs each step with its own solve, so a slow spell of the machine during
-part of the run, which slows both, does not move it. Targets (lpv, Np 10, 2-core machine): median
-<= 0.2 ms, p99 <= 0.5 ms, whole step <= 2.5x OSQP's solve time; nmpc median <= 1 ms.
-``LPV_MPC_KERNELS=numpy`` measures the numpy reference path instead of the compiled kernels.
-Usage: python bench/step_latency.py [--duration 60] [--controllers lpv,nmpc] [--horizons 10,20,40]
+For each controller, horizon setting (``Np`` for Np = Nc, or ``Np/Nc``) and solver variant, runs
+the closed loop on a scenario (default the U-shape, Ts 0.05 s; ``--preset thesis``: the thesis
+weights of the scenario, ``default``: config/controller.yaml, both with the horizon replaced) and
+prints two tables:
+
+1. the tail: the MPC step (``MPCResult.step_s``: model, condensing, OSQP update and solve, plan)
+   and the whole control period (``ControllerCore.compute``: input checks, heading continuity,
+   delay prediction, horizon reference sampling, the step, the command) side by side, each as
+   median, p90, p99, max and p99 / median; the horizon reference sampling alone (median, p99);
+   OSQP's iterations (p50, p99, max); and the closed loop's cross-track RMS / max;
+2. the step against OSQP: median step next to OSQP's own solve and update time, the median time
+   spent outside OSQP, and the ratios (the per-step ratio pairs each step with its own solve, so
+   a slow spell of the machine, which slows both, does not move it).
+
+``--repeat R`` runs every cell R times, interleaved (cell 1, cell 2, ..., cell 1, ...), and pools
+the samples, so that a noisy spell of the machine hits every variant alike: compare variants by
+their ratios within one run. Variants (``--variants``, ``;``-separated) are ``base`` or
+comma-separated MPCSettings overrides, e.g. ``osqp_rho=0.01,slack_weight=1e3``.
+Targets: lpv, Np 10 (2-core machine): median <= 0.2 ms, p99 <= 0.5 ms; lpv, Np 30/15, U-shape:
+step p99 <= 2x its median. ``LPV_MPC_KERNELS=numpy`` measures the numpy reference paths instead of
+the compiled kernels.
+Usage: python bench/step_latency.py [--duration 60] [--controllers lpv,nmpc] [--horizons 10,20,40,30/15]
+       [--preset thesis|default] [--variants "base;osqp_rho=0.1"] [--repeat 3]
 """
 import argparse
 import dataclasses
 import os
 import platform
+import time
 
 import numpy as np
 
-from lpv_mpc_av.params import CONTROLLERS, thesis_preset
+from lpv_mpc_av.params import CONTROLLERS, default_controller_config, thesis_preset
 from lpv_mpc_av.sim import simulate
-from reference_publisher.references import make_reference
+from reference_publisher.references import double_lane_change, make_reference
+
+
+def parse_horizon(spec):
+    n, _, nc = spec.partition("/")
+    return int(n), int(nc or n)
+
+
+def parse_variant(spec, mpc):
+    if spec.strip() in ("", "base"):
+        return {}
+    out = {}
+    for item in spec.split(","):
+        k, _, v = item.partition("=")
+        k = k.strip()
+        out[k] = type(getattr(mpc, k))(float(v)) if isinstance(getattr(mpc, k), (int, float)) else v
+    return out
+
+
+def config(preset, scenario, controller, n, nc, overrides):
+    cfg = thesis_preset(scenario, controller) if preset == "thesis" else dataclasses.replace(
+        default_controller_config(), formulation=controller)
+    return cfg.replace(mpc=dataclasses.replace(cfg.mpc, horizon=n, control_horizon=nc, **overrides))
+
+
+def run_cell(ref, cfg, duration):
+    """One closed loop; per step: the MPC step, the whole period, the reference sampling [s],
+    OSQP's iterations, solve and update time."""
+    from lpv_mpc_controller import core as core_mod
+    from reference_publisher.path_following import PathFollower
+    rec = {k: [] for k in ("step", "period", "ref", "iter", "solve", "update", "nqp")}
+    ref_t = [0.0]
+    orig, href, pref = core_mod.ControllerCore.compute, core_mod.horizon_reference, PathFollower.horizon_reference
+
+    def timed(fn):
+        def wrapper(*a, **k):
+            t = time.perf_counter()
+            out = fn(*a, **k)
+            ref_t[0] += time.perf_counter() - t
+            return out
+        return wrapper
+
+    def spy(self, *a, **k):
+        ref_t[0] = 0.0
+        t = time.perf_counter()
+        cmd = orig(self, *a, **k)
+        period = time.perf_counter() - t
+        if cmd.result is not None:
+            r = cmd.result
+            for key, v in (("step", r.step_s), ("period", period), ("ref", ref_t[0]), ("iter", r.qp_iterations),
+                           ("solve", r.qp_solve_s), ("update", r.qp_update_s), ("nqp", r.n_qp)):
+                rec[key].append(v)
+        return cmd
+    core_mod.ControllerCore.compute = spy
+    core_mod.horizon_reference = timed(href)
+    PathFollower.horizon_reference = timed(pref)
+    try:
+        r = simulate(ref, cfg, duration=duration)
+    finally:
+        core_mod.ControllerCore.compute = orig
+        core_mod.horizon_reference = href
+        PathFollower.horizon_reference = pref
+    return r, {k: np.array(v, dtype=float) for k, v in rec.items()}
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="u_shape")
-    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--duration", type=float, default=None, help="default: the scenario's")
     ap.add_argument("--controllers", default=",".join(CONTROLLERS))
-    ap.add_argument("--horizons", default="10,20,40")
+    ap.add_argument("--horizons", default="10,20,40,30/15")
+    ap.add_argument("--preset", choices=("thesis", "default"), default="thesis")
+    ap.add_argument("--variants", default="base")
+    ap.add_argument("--repeat", type=int, default=1, help="interleaved repetitions, samples pooled")
     args = ap.parse_args()
     from lpv_mpc_controller import kernels
-    print(f"# step latency, {args.scenario} {args.duration:.0f} s, {platform.processor() or platform.machine()}, "
-          f"{os.cpu_count()} cores, OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}, "
+    ref = double_lane_change() if args.scenario == "lane_change" else make_reference(args.scenario)
+    base_mpc = thesis_preset(args.scenario).mpc
+    cells = [(c, parse_horizon(h), v) for c in args.controllers.split(",") for h in args.horizons.split(",")
+             for v in args.variants.split(";")]
+    pooled = {cell: None for cell in cells}
+    results = {}
+    for _ in range(args.repeat):
+        for cell in cells:  # interleaved: a slow spell of the machine hits every cell alike
+            name, (n, nc), variant = cell
+            cfg = config(args.preset, args.scenario, name, n, nc, parse_variant(variant, base_mpc))
+            r, rec = run_cell(ref, cfg, args.duration)
+            results[cell] = r
+            pooled[cell] = rec if pooled[cell] is None else {k: np.concatenate([pooled[cell][k], v])
+                                                             for k, v in rec.items()}
+    print(f"# step latency, {args.scenario} {args.preset} weights, {args.repeat} interleaved run(s) per cell, "
+          f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}, "
           f"kernels: {'numba' if kernels.AVAILABLE else 'numpy'}")
-    print("| controller | Np=Nc | steps | step median [ms] | step p99 [ms] | OSQP solve median [ms] | "
-          "OSQP update median [ms] | outside OSQP median [us] | step / solve | step / (solve + update) | "
-          "per-step step / solve: median, p90 | QPs per step |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-    ref = make_reference(args.scenario)
-    for name in args.controllers.split(","):
-        for h in map(int, args.horizons.split(",")):
-            cfg = thesis_preset(args.scenario, name)
-            cfg = cfg.replace(mpc=dataclasses.replace(cfg.mpc, horizon=h, control_horizon=h))
-            steps_s, solve_s, upd_s, nqp = [], [], [], []
-            from lpv_mpc_controller import core as core_mod
-            orig = core_mod.ControllerCore.compute
+    print()
+    print("| controller | Np/Nc | variant | steps | step median / p90 / p99 / max [ms] | step p99/median | "
+          "period median / p90 / p99 / max [ms] | period p99/median | reference median / p99 [ms] | "
+          "OSQP iterations p50 / p99 / max | cross-track RMS / max [m] |")
+    print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
 
-            def spy(self, *a, **k):
-                cmd = orig(self, *a, **k)
-                if cmd.result is not None:
-                    steps_s.append(cmd.result.step_s)
-                    solve_s.append(cmd.result.qp_solve_s)
-                    upd_s.append(cmd.result.qp_update_s)
-                    nqp.append(cmd.result.n_qp)
-                return cmd
-            core_mod.ControllerCore.compute = spy
-            try:
-                r = simulate(ref, cfg, duration=args.duration, compute_metrics=False)
-            finally:
-                core_mod.ControllerCore.compute = orig
-            st, so, up = (np.array(v) * 1e3 for v in (steps_s, solve_s, upd_s))
-            note = f" (stopped: {r.aborted.split(':')[0]})" if r.aborted else ""
-            print(f"| {name}{note} | {h} | {len(st)} | {np.median(st):.3f} | {np.percentile(st, 99):.3f} | "
-                  f"{np.median(so):.3f} | {np.median(up):.3f} | {np.median(st - so - up) * 1e3:.1f} | "
-                  f"{np.median(st) / np.median(so):.2f} | "
-                  f"{np.median(st) / np.median(so + up):.2f} | {np.median(st / so):.2f}, "
-                  f"{np.percentile(st / so, 90):.2f} | {np.mean(nqp):.2f} |", flush=True)
+    def stats(v):
+        p = np.percentile(v, (50, 90, 99))
+        return f"{p[0]:.3f} / {p[1]:.3f} / {p[2]:.3f} / {v.max():.3f}", f"{p[2] / p[0]:.2f}"
+    for cell in cells:
+        name, (n, nc), variant = cell
+        rec, r = pooled[cell], results[cell]
+        st, per, rf = rec["step"] * 1e3, rec["period"] * 1e3, rec["ref"] * 1e3
+        it = rec["iter"]
+        note = f" (stopped: {r.aborted.split(':')[0]})" if r.aborted else ""
+        (s_txt, s_ratio), (p_txt, p_ratio) = stats(st), stats(per)
+        m = r.metrics
+        print(f"| {name}{note} | {n}/{nc} | {variant} | {len(st)} | {s_txt} | {s_ratio} | {p_txt} | {p_ratio} | "
+              f"{np.median(rf):.3f} / {np.percentile(rf, 99):.3f} | "
+              f"{np.median(it):.0f} / {np.percentile(it, 99):.0f} / {it.max():.0f} | "
+              f"{m['cross_track_rms_m']:.4f} / {m['cross_track_max_m']:.4f} |", flush=True)
+    print()
+    print("| controller | Np/Nc | variant | step median [ms] | OSQP solve median [ms] | OSQP update median [ms] | "
+          "outside OSQP median [us] | step / solve | step / (solve + update) | per-step step / solve: median, p90 | "
+          "QPs per step |")
+    print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for cell in cells:
+        name, (n, nc), variant = cell
+        rec = pooled[cell]
+        st, so, up = rec["step"] * 1e3, rec["solve"] * 1e3, rec["update"] * 1e3
+        print(f"| {name} | {n}/{nc} | {variant} | {np.median(st):.3f} | {np.median(so):.3f} | {np.median(up):.3f} | "
+              f"{np.median(st - so - up) * 1e3:.1f} | {np.median(st) / np.median(so):.2f} | "
+              f"{np.median(st) / np.median(so + up):.2f} | {np.median(st / so):.2f}, "
+              f"{np.percentile(st / so, 90):.2f} | {np.mean(rec['nqp']):.2f} |")
 
 
 if __name__ == "__main__":

@@ -35,6 +35,9 @@
     max_iter: 1500             # iteration cap: 1.5x the most a converging QP needed on the scenarios (1024)
     time_budget: 0.5           # real-time mode: per-step time budget, fraction of ts (OSQP time_limit; 0: none)
     osqp_check_termination: 8  # OSQP's default is 25; 8 measured fastest overall (bench/osqp_termination.py)
+    osqp_rho: 0.005            # OSQP's ADMM step size rho (initial; OSQP's default 0.1): README "The step's tail"
+    osqp_adaptive_rho_interval: 25  # OSQP adapts rho every this many iterations (0: rho fixed at osqp_rho)
+    osqp_rho_cap: 1            # 1: a solve that adapted rho above osqp_rho hands the next QP osqp_rho
     nmpc_tol: 1.0e-04
     nmpc_max_iter: 10
     actuation_delay: 0.0       # [s] command-to-wheel delay the controller predicts across (0 = off)

@@ -234,6 +234,10 @@ MPC_RANGES = {
     "eps_rel": (1e-10, 1e-1, "OSQP relative tolerance"),
     "max_iter": (10, 1_000_000, "OSQP iteration cap"),
     "osqp_check_termination": (1, 1000, "OSQP checks convergence every this many iterations"),
+    "osqp_rho": (1e-6, 1e6, "OSQP's ADMM step size rho (initial value when adapted)"),
+    "osqp_adaptive_rho_interval": (0, 10000, "OSQP adapts rho every this many iterations (0: rho fixed)"),
+    "osqp_rho_cap": (0, 1, "1: a QP whose solve adapted rho above osqp_rho hands the next QP osqp_rho "
+                     "(rho adapted downwards is kept); 0: the next QP starts where the last one ended"),
     "nmpc_tol": (1e-12, 1.0, "NMPC convergence tolerance on the input plan [rad, m/s^2]"),
     "nmpc_max_iter": (1, 100, "NMPC re-linearisation cap per step"),
     "terminal_weight": (0.0, 1e4, "multiplier of Q on the last predicted state"),
@@ -256,6 +260,9 @@ class MPCSettings:
     eps_rel: float = 1e-5
     max_iter: int = 1500        # 1.5x the most any converging QP of the scenarios needed (1024): see docs/bad_input.md
     osqp_check_termination: int = 8  # OSQP's default is 25; 8 measured fastest (bench/osqp_termination.py)
+    osqp_rho: float = 0.005     # OSQP's default is 0.1; 0.005 with the cap measured best (README "The step's tail")
+    osqp_adaptive_rho_interval: int = 25
+    osqp_rho_cap: int = 1
     nmpc_tol: float = 1e-4
     nmpc_max_iter: int = 10
     terminal_weight: float = 1.0
@@ -265,7 +272,7 @@ class MPCSettings:
     def __post_init__(self):
         _check_ranges(self, MPC_RANGES)
         for name in ("horizon", "control_horizon", "max_iter", "nmpc_max_iter", "osqp_scaling",
-                     "osqp_check_termination"):
+                     "osqp_check_termination", "osqp_adaptive_rho_interval", "osqp_rho_cap"):
             v = getattr(self, name)
             if int(v) != v:
                 raise ParameterError(f"{name} must be an integer, got {v!r}")

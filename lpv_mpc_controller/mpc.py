@@ -279,13 +279,16 @@ class MPC:
         self.solver = osqp.OSQP()
         self.solver.setup(P, self.q, A, self.l, self.u, verbose=False, polishing=False,
                           eps_abs=s.eps_abs, eps_rel=s.eps_rel, max_iter=s.max_iter,
-                          warm_starting=True, adaptive_rho=True,
+                          warm_starting=True, rho=s.osqp_rho,
+                          adaptive_rho=s.osqp_adaptive_rho_interval > 0,
                           # a fixed interval keeps OSQP deterministic (the default adapts to timing)
-                          adaptive_rho_interval=25, check_termination=s.osqp_check_termination,
+                          adaptive_rho_interval=max(s.osqp_adaptive_rho_interval, 1),
+                          check_termination=s.osqp_check_termination,
                           scaling=s.osqp_scaling, time_limit=self._osqp_time_limit(self.budget_s))
         self._qp = _QP(self.solver, self.q, self.l, self.u, self.Px, self.Ax, self._z0)
         self._y0 = np.zeros(m)  # OSQP's duals after a reset (a failed QP's duals must not carry over)
         self._rho0 = float(self.solver.settings.rho)
+        self._rho_cap = bool(s.osqp_rho_cap)
         self._cold = False
         self._nout = nd + 2 * N + 6 * (N + 1) + 3  # du | u_plan | x_pred | slack of one result
         self.G = np.zeros((N, 6, nd))    # numpy path: sensitivity of x_{i+1} to the increments du
@@ -343,6 +346,20 @@ class MPC:
         self.prev_u_plan = None
         self.prev_du = np.zeros((self.Nc, 2))
         self._cold = True
+
+    def _cap_rho(self):
+        """After a solve that adapted rho: a rho above osqp_rho goes back to osqp_rho for the next
+        QP (one KKT refactorisation). OSQP's adaptation inside a hard QP (measured: the U-turn's
+        steady turn, where only the du boxes are active) jumps rho to 0.2-1, where the next QPs
+        take 200-400 iterations instead of 8-48; a rho adapted downwards is kept."""
+        inner = getattr(self.solver, "_solver", None)  # the compiled solver: the rho in use
+        get = getattr(inner, "get_settings", None)
+        if get is not None and get().rho <= self._rho0:
+            return
+        if inner is not None and hasattr(inner, "update_rho"):
+            inner.update_rho(self._rho0)
+        else:  # an OSQP whose rho cannot be read: reset
+            self.solver.update_settings(rho=self._rho0)
 
     def _cold_start(self):
         """After a reset: OSQP's duals to zero and rho to its initial value (as right after setup)."""
@@ -462,7 +479,10 @@ class MPC:
             kernels.assemble(self.ws.f, self.ws.i, x0, u_prev, ref, warm_du)
         else:
             self._assemble_numpy(x0, u_prev, ref, warm_du)
-        return self._qp.solve(self._cold_start if self._cold else None)
+        z, info = self._qp.solve(self._cold_start if self._cold else None)
+        if info.rho_updates and self._rho_cap:
+            self._cap_rho()
+        return z, info
 
     def _assemble_numpy(self, x0, u_prev, ref, warm_du):
         """Reference implementation of the condensing and QP assembly (the kernel's oracle)."""
@@ -645,6 +665,8 @@ class MPC:
             warm_start(z0, None)
         solve()
         info = ext.info
+        if info.rho_updates and self._rho_cap:
+            self._cap_rho()
         return self._finish(ext.solution.x, info, u_prev, t0, info.iter, info.solve_time, info.update_time, 1)
 
     def _rollout(self, x0, u_plan):
