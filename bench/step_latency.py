@@ -5,12 +5,14 @@ the closed loop on a scenario (default the U-shape, Ts 0.05 s; ``--preset thesis
 weights of the scenario, ``default``: config/controller.yaml, both with the horizon replaced) and
 prints two tables:
 
-1. the tail: the MPC step (``MPCResult.step_s``: model, condensing, OSQP update and solve, plan)
+1. the tail (wall clock): the MPC step (``MPCResult.step_s``: model, condensing, OSQP update and solve, plan)
    and the whole control period (``ControllerCore.compute``: input checks, heading continuity,
    delay prediction, horizon reference sampling, the step, the command) side by side, each as
    median, p90, p99, max and p99 / median; the horizon reference sampling alone (median, p99);
    OSQP's iterations (p50, p99, max); and the closed loop's cross-track RMS / max;
-2. the step against OSQP: median step next to OSQP's own solve and update time, the median time
+2. the same tail in the thread's CPU time (``time.thread_time``), which does not count the time the
+   process was preempted: on a shared machine the wall-clock p99 is often the scheduler's;
+3. the step against OSQP: median step next to OSQP's own solve and update time, the median time
    spent outside OSQP, and the ratios (the per-step ratio pairs each step with its own solve, so
    a slow spell of the machine, which slows both, does not move it).
 
@@ -64,9 +66,18 @@ def run_cell(ref, cfg, duration):
     OSQP's iterations, solve and update time."""
     from lpv_mpc_controller import core as core_mod
     from reference_publisher.path_following import PathFollower
-    rec = {k: [] for k in ("step", "period", "ref", "iter", "solve", "update", "nqp")}
+    from lpv_mpc_controller.mpc import MPC
+    rec = {k: [] for k in ("step", "period", "ref", "iter", "solve", "update", "nqp", "step_cpu", "period_cpu")}
     ref_t = [0.0]
+    cpu_t = [0]
     orig, href, pref = core_mod.ControllerCore.compute, core_mod.horizon_reference, PathFollower.horizon_reference
+    mstep = MPC.step
+
+    def cpu_step(self, *a, **k):
+        t = time.thread_time_ns()
+        out = mstep(self, *a, **k)
+        cpu_t[0] = time.thread_time_ns() - t
+        return out
 
     def timed(fn):
         def wrapper(*a, **k):
@@ -78,22 +89,27 @@ def run_cell(ref, cfg, duration):
 
     def spy(self, *a, **k):
         ref_t[0] = 0.0
+        c = time.thread_time_ns()
         t = time.perf_counter()
         cmd = orig(self, *a, **k)
         period = time.perf_counter() - t
+        period_cpu = (time.thread_time_ns() - c) * 1e-9
         if cmd.result is not None:
             r = cmd.result
             for key, v in (("step", r.step_s), ("period", period), ("ref", ref_t[0]), ("iter", r.qp_iterations),
-                           ("solve", r.qp_solve_s), ("update", r.qp_update_s), ("nqp", r.n_qp)):
+                           ("solve", r.qp_solve_s), ("update", r.qp_update_s), ("nqp", r.n_qp),
+                           ("step_cpu", cpu_t[0] * 1e-9), ("period_cpu", period_cpu)):
                 rec[key].append(v)
         return cmd
     core_mod.ControllerCore.compute = spy
+    MPC.step = cpu_step
     core_mod.horizon_reference = timed(href)
     PathFollower.horizon_reference = timed(pref)
     try:
         r = simulate(ref, cfg, duration=duration)
     finally:
         core_mod.ControllerCore.compute = orig
+        MPC.step = mstep
         core_mod.horizon_reference = href
         PathFollower.horizon_reference = pref
     return r, {k: np.array(v, dtype=float) for k, v in rec.items()}
@@ -149,6 +165,18 @@ def main():
               f"{np.median(rf):.3f} / {np.percentile(rf, 99):.3f} | "
               f"{np.median(it):.0f} / {np.percentile(it, 99):.0f} / {it.max():.0f} | "
               f"{m['cross_track_rms_m']:.4f} / {m['cross_track_max_m']:.4f} |", flush=True)
+    print()
+    print("CPU time of the thread (time.thread_time: the time the process was preempted is not counted, "
+          "so a busy machine does not make a tail)")
+    print()
+    print("| controller | Np/Nc | variant | step CPU median / p90 / p99 / max [ms] | step CPU p99/median | "
+          "period CPU median / p90 / p99 / max [ms] | period CPU p99/median |")
+    print("|---|---|---|---:|---:|---:|---:|")
+    for cell in cells:
+        name, (n, nc), variant = cell
+        rec = pooled[cell]
+        (s_txt, s_ratio), (p_txt, p_ratio) = stats(rec["step_cpu"] * 1e3), stats(rec["period_cpu"] * 1e3)
+        print(f"| {name} | {n}/{nc} | {variant} | {s_txt} | {s_ratio} | {p_txt} | {p_ratio} |")
     print()
     print("| controller | Np/Nc | variant | step median [ms] | OSQP solve median [ms] | OSQP update median [ms] | "
           "outside OSQP median [us] | step / solve | step / (solve + update) | per-step step / solve: median, p90 | "

@@ -54,6 +54,7 @@ NO_TIME_LIMIT = 1e10  # OSQP's own default time_limit (it refuses 0)
 # interval) is answered by the shifted previous plan, not by its barely started iterate
 MIN_ITERATE_ITERS = 25
 _TIME_LIMIT = int(_S.OSQP_TIME_LIMIT_REACHED)
+SLACK_ACTIVE = 1e-6  # a soft constraint whose slack exceeds this is active (osqp_rho_cap keeps rho)
 I6 = np.eye(6)
 _lpv_arrays = model.vectorised(model.lpv)
 _heading_arrays = model.vectorised(model.heading)
@@ -347,11 +348,15 @@ class MPC:
         self.prev_du = np.zeros((self.Nc, 2))
         self._cold = True
 
-    def _cap_rho(self):
+    def _cap_rho(self, z):
         """After a solve that adapted rho: a rho above osqp_rho goes back to osqp_rho for the next
         QP (one KKT refactorisation). OSQP's adaptation inside a hard QP (measured: the U-turn's
         steady turn, where only the du boxes are active) jumps rho to 0.2-1, where the next QPs
-        take 200-400 iterations instead of 8-48; a rho adapted downwards is kept."""
+        take 200-400 iterations instead of 8-48; a rho adapted downwards is kept, and so is the
+        rho of a QP whose soft constraints are active (a slack above SLACK_ACTIVE): those QPs
+        (an infeasible timed path, a far-off start) converge faster at the larger rho."""
+        if z is not None and float(np.max(np.abs(z[self.nd:]))) > SLACK_ACTIVE:
+            return
         inner = getattr(self.solver, "_solver", None)  # the compiled solver: the rho in use
         get = getattr(inner, "get_settings", None)
         if get is not None and get().rho <= self._rho0:
@@ -481,7 +486,7 @@ class MPC:
             self._assemble_numpy(x0, u_prev, ref, warm_du)
         z, info = self._qp.solve(self._cold_start if self._cold else None)
         if info.rho_updates and self._rho_cap:
-            self._cap_rho()
+            self._cap_rho(z)
         return z, info
 
     def _assemble_numpy(self, x0, u_prev, ref, warm_du):
@@ -666,7 +671,7 @@ class MPC:
         solve()
         info = ext.info
         if info.rho_updates and self._rho_cap:
-            self._cap_rho()
+            self._cap_rho(ext.solution.x)
         return self._finish(ext.solution.x, info, u_prev, t0, info.iter, info.solve_time, info.update_time, 1)
 
     def _rollout(self, x0, u_plan):
