@@ -237,7 +237,8 @@ MPC_RANGES = {
     "osqp_rho": (1e-6, 1e6, "OSQP's ADMM step size rho (initial value when adapted)"),
     "osqp_adaptive_rho_interval": (0, 10000, "OSQP adapts rho every this many iterations (0: rho fixed)"),
     "osqp_rho_cap": (0, 1, "1: a QP whose solve adapted rho above osqp_rho hands the next QP osqp_rho "
-                     "(rho adapted downwards is kept); 0: the next QP starts where the last one ended"),
+                     "(rho adapted downwards, or with a soft constraint active, is kept); 0: the next QP "
+                     "starts where the last one ended"),
     "nmpc_tol": (1e-12, 1.0, "NMPC convergence tolerance on the input plan [rad, m/s^2]"),
     "nmpc_max_iter": (1, 100, "NMPC re-linearisation cap per step"),
     "terminal_weight": (0.0, 1e4, "multiplier of Q on the last predicted state"),
