@@ -30,7 +30,7 @@ from lpv_mpc_controller.mpc import MPC, MPCResult
 from lpv_mpc_controller.odometry import TwistCompletion
 from reference_publisher.path_following import PathFollower
 from reference_publisher.sampling import (EXTRAPOLATED, IN_PAST, STARTS_LATER, TIMED, WaypointError,
-                                          Waypoints, horizon_reference)
+                                          Waypoints, horizon_reference, speed_and_yaw_rate_max)
 
 OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
 STATE_NAMES = ("Vx", "Vy", "psi", "psidot", "X", "Y")
@@ -122,7 +122,7 @@ class ControllerCore:
 
     def reference_domain_problem(self, ref) -> str:
         """Why the horizon reference asks for a speed or yaw rate outside the model's domain ("" if not)."""
-        v_ref, r_ref = float(np.max(np.abs(ref[:, 0]))), float(np.max(np.abs(ref[:, 3])))
+        v_ref, r_ref = speed_and_yaw_rate_max(ref)
         if v_ref <= self._domain[0] and r_ref <= self._domain[2]:
             return ""
         return (f"reference path rejected: it asks for {v_ref:.3g} m/s and {r_ref:.3g} rad/s, outside the "
@@ -176,6 +176,7 @@ class ControllerCore:
         t_plan = t_step + self.delay.delay_ns
         if t_plan > t_ns:
             x = self.delay.predict_to(t_ns, x, t_plan)
+        checked = None  # the reference already checked against the domain
         try:
             if waypoints.kind == TIMED:  # an untimed path has no timing to sample (all stamps equal)
                 (ref, flag), note = horizon_reference(waypoints, t_plan, s.ts_ns, s.horizon, x[2]), ""
@@ -184,13 +185,14 @@ class ControllerCore:
                     problem = self.reference_domain_problem(ref)
                     if problem:
                         return self.safe_command(problem)
+                    checked = ref
             if self.paths.handles(waypoints):  # untimed / infeasible timed: planned from the geometry
                 ref, flag, note = self.paths.horizon_reference(waypoints, x, x[2])
         except WaypointError as exc:
             return self.safe_command(f"reference path rejected: {exc}")
         if flag & IN_PAST:
             return self.safe_command("reference path lies entirely in the past")
-        problem = self.reference_domain_problem(ref)
+        problem = "" if ref is checked else self.reference_domain_problem(ref)
         if problem:
             return self.safe_command(problem)
         level, message = OK, "ok"

@@ -224,6 +224,27 @@ def horizon_reference_numpy(wp: Waypoints, t_ns: int, ts_ns: int, n: int, psi_no
     return ref, flag
 
 
+def speed_and_yaw_rate_max(ref):
+    """(max |Vx_ref|, max |psidot_ref|) of a horizon reference (n, 6): what the controller checks
+    against its domain every step (compiled: one call instead of four numpy reductions)."""
+    if COMPILED:
+        return _abs_max_03(ref)
+    return float(np.max(np.abs(ref[:, 0]))), float(np.max(np.abs(ref[:, 3])))
+
+
+@_jit
+def _abs_max_03(ref):
+    v = 0.0
+    r = 0.0
+    for i in range(ref.shape[0]):
+        a, b = abs(ref[i, 0]), abs(ref[i, 3])
+        if a > v or a != a:  # a NaN stays, as in np.max
+            v = a
+        if b > r or b != b:
+            r = b
+    return v, r
+
+
 @_jit
 def _wrap1(a):
     return (a + math.pi) % TWO_PI - math.pi

@@ -125,3 +125,15 @@ def test_compiled_speed_march_matches_python(vg, s0, v0, up, down, h, n):
     _speed_march(np.array(vg), s0, v0, 0.05, up, down, 1.0 / h, *b)
     for x, y in zip(a, b):
         np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.skipif(not sampling.COMPILED, reason="numba not available")
+@PROPS
+@given(vals=st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=12, max_size=120))
+def test_compiled_domain_maxima_match_numpy(vals):
+    """The per-step domain check's maxima (|Vx_ref|, |psidot_ref|), NaN included."""
+    ref = np.array(vals[:len(vals) // 6 * 6]).reshape(-1, 6)
+    expected = (np.max(np.abs(ref[:, 0])), np.max(np.abs(ref[:, 3])))
+    got = sampling._abs_max_03(ref)
+    for e, g in zip(expected, got):
+        assert (math.isnan(e) and math.isnan(g)) or e == g
