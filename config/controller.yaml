@@ -38,6 +38,8 @@
     nmpc_tol: 1.0e-04
     nmpc_max_iter: 10
     actuation_delay: 0.0       # [s] command-to-wheel delay the controller predicts across (0 = off)
+    servo_tau: 0.0             # [s] first-order steering-servo lag the prediction assumes (0 = off; docs/robust.md)
+    disturbance_gain: 0.0      # offset-free tracking: disturbance-estimate gain in [0, 1] (0 = off; docs/robust.md)
     # paths without usable timing (docs/paths.md): untimed nav_msgs/Path (all stamps equal) and
     # timed paths whose accelerations break accel_min/accel_max by more than feasibility_margin
     target_speed: 10.0        # m/s, planned speed on untimed paths (capped by vx_max, curvature)

@@ -239,6 +239,10 @@ MPC_RANGES = {
     "terminal_weight": (0.0, 1e4, "multiplier of Q on the last predicted state"),
     "actuation_delay": (0.0, 2.0, "actuation delay the controller compensates [s]: it predicts the state "
                         "over the delay with the commands already sent, then plans from there (0 = off)"),
+    "servo_tau": (0.0, 2.0, "time constant [s] of the first-order steering servo the controller assumes: the "
+                  "prediction uses the road-wheel angle the servo makes of the commands (0 = off)"),
+    "disturbance_gain": (0.0, 1.0, "offset-free tracking: gain of the disturbance estimate on Vx', Vy', "
+                         "yaw rate' from the one-step prediction error (0 = off, 1 = dead-beat)"),
     "time_budget": (0.0, 100.0, "real-time mode: per-step time budget as a fraction of Ts, enforced inside "
                     "OSQP (its time_limit; 0: none); on expiry the best iterate is used"),
 }
@@ -260,6 +264,8 @@ class MPCSettings:
     nmpc_max_iter: int = 10
     terminal_weight: float = 1.0
     actuation_delay: float = 0.0  # [s]; lpv_mpc_controller/delay.py
+    servo_tau: float = 0.0  # [s]; the controller's own steering-servo lag (docs/robust.md)
+    disturbance_gain: float = 0.0  # offset-free disturbance estimate (docs/robust.md)
     time_budget: float = 0.5  # fraction of Ts, real-time mode only
 
     def __post_init__(self):

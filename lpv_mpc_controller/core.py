@@ -15,6 +15,16 @@ six finite numbers; one outside the state domain (|Vx| > domain_vx_max, Vx below
 domain_position_max) or asks for a speed or yaw rate outside the domain. Every refusal and every
 failed QP resets the MPC (plan, scheduling, warm start, OSQP's duals and rho), so no single bad
 input can change the steps after it beyond the safe command it was answered with.
+
+Offset-free tracking (``disturbance_gain`` g > 0, docs/robust.md): an additive disturbance d on
+the Vx' and yaw-rate' rows of the model (d = (Vx', Vy', yaw rate') with Vy' kept 0: see
+DISTURBANCE_ROWS), estimated from the one-step prediction error. At each
+step the previous accepted state (stamp t0) is predicted to this state's stamp t with the model
+(commands as applied: delay, servo) plus d; the error e updates d <- d + g e / (t - t0) on those
+rows (g = 1: dead-beat), clipped to DISTURBANCE_MAX. The elapsed time, not Ts, is used; a gap of
+more than DISTURBANCE_MAX_GAP periods (or 1 s), or a prediction that leaves the model's domain,
+skips the update. A safe command (refused input) resets d to zero. d enters the delay prediction
+and every step of the MPC's horizon (its affine term).
 """
 from __future__ import annotations
 
@@ -36,6 +46,13 @@ OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
 STATE_NAMES = ("Vx", "Vy", "psi", "psidot", "X", "Y")
 PSI_MAX = 1e6  # |psi| [rad] beyond which a heading has lost its precision (1e6 rad: 160,000 turns)
 REFUSED = "refused"  # Command.counts key of safe commands (refused inputs)
+# the rows whose disturbance is estimated: Vx' and yaw rate'. Vy' is not: a lateral-velocity
+# disturbance made the loop unstable when the real mismatch was the tyres' stiffness (the estimate
+# grows with the slip the controller adds to reject it; measured on a steady circle at 15 m/s,
+# cornering stiffnesses -20 %: 9-18 m off with it at gains 0.2-0.5, 5 mm without; docs/robust.md)
+DISTURBANCE_ROWS = (0, 3)
+DISTURBANCE_MAX = np.array([5.0, 5.0, 5.0])  # |d| bound [m/s^2, m/s^2, rad/s^2]
+DISTURBANCE_MAX_GAP = 5  # control periods between two states beyond which d is not updated
 
 
 @dataclass
@@ -74,8 +91,13 @@ class ControllerCore:
         self.steps = 0
         # the commands sent: the state is predicted over the actuation delay and, when it was
         # measured before the step time, from its stamp to the step time (lpv_mpc_controller/delay.py)
-        self.delay = DelayCompensator(cfg.mpc.actuation_delay, p, self.u_prev,
-                                      vx_floor=cfg.constraints.vx_min * 0.5)
+        s = cfg.mpc
+        self.dist_gain = float(s.disturbance_gain)
+        self.delay = DelayCompensator(s.actuation_delay, p, self.u_prev, vx_floor=cfg.constraints.vx_min * 0.5,
+                                      servo_tau=s.servo_tau, keep_history=self.dist_gain > 0.0)
+        self.disturbance = np.zeros(3)  # estimated (Vx', Vy', yaw rate') disturbance
+        self._last_meas = None  # (stamp ns, state) of the last state a plan was made from
+        self._dist_gap_ns = min(DISTURBANCE_MAX_GAP * s.ts_ns, 1_000_000_000)
         self.last_step_ns = None  # the step time of the last command (= its state's stamp unless older)
         c = cfg.constraints
         self._domain = (c.domain_vx_max, c.domain_vy_max, c.domain_yaw_rate_max, c.domain_position_max,
@@ -98,7 +120,29 @@ class ControllerCore:
         self.u_prev = np.array([delta, a])
         self.safe_count += 1
         self.mpc.reset()
+        self.disturbance[:] = 0.0
+        self._last_meas = None
+        self.mpc.set_disturbance(None)
         return Command(u=self.u_prev.copy(), level=level, message=reason, safe=True, counts=self.counts())
+
+    def _update_disturbance(self, t_ns: int, x) -> None:
+        """d <- d + g (x - x_pred) / dt on the Vx', Vy', yaw-rate' rows, x_pred: the last accepted state
+        predicted to t_ns (model + d, commands as applied); skipped after a gap or outside the domain."""
+        if self._last_meas is None:
+            return
+        t0, x0 = self._last_meas
+        if not 0 < t_ns - t0 <= self._dist_gap_ns:
+            return
+        xp = self.delay.predict_to(t0, x0, t_ns, self.disturbance)
+        if not self.delay.last_ok:
+            return
+        dt = (t_ns - t0) / NS_PER_S
+        d = self.disturbance.copy()
+        for k, row in ((0, 0), (1, 1), (2, 3)):
+            if row in DISTURBANCE_ROWS:
+                d[k] += self.dist_gain * (x[row] - xp[row]) / dt
+        if np.all(np.isfinite(d)):
+            np.clip(d, -DISTURBANCE_MAX, DISTURBANCE_MAX, out=self.disturbance)
 
     def domain_problem(self, x) -> str:
         """Why the finite state x is outside the model's domain ("" when inside)."""
@@ -172,10 +216,15 @@ class ControllerCore:
         s = self.cfg.mpc
         x = x.copy()
         x[2] = psi
+        x_meas_cont = x
+        dist = None
+        if self.dist_gain > 0.0:
+            self._update_disturbance(t_ns, x)
+            dist = self.disturbance
         # the command decided now acts from t_step + delay: plan from the state predicted there
         t_plan = t_step + self.delay.delay_ns
         if t_plan > t_ns:
-            x = self.delay.predict_to(t_ns, x, t_plan)
+            x = self.delay.predict_to(t_ns, x, t_plan, dist)
         try:
             (ref, flag), note = horizon_reference(waypoints, t_plan, s.ts_ns, s.horizon, x[2]), ""
             if waypoints.kind == TIMED and not flag & IN_PAST:
@@ -206,7 +255,10 @@ class ControllerCore:
                                          [0.0, p.mu * p.g])
         if self.last_plan_ns is not None:  # align the previous plan by elapsed time, not by one index
             self.mpc.advance(round((t_plan - self.last_plan_ns) / s.ts_ns))
-        res = self.mpc.step(x, self.u_prev, ref)
+        servo0 = self.delay.servo_at(t_plan) if self.delay.servo_tau > 0.0 else None
+        if dist is not None:
+            self.mpc.set_disturbance(dist)
+        res = self.mpc.step(x, self.u_prev, ref, servo0)
         if not math.isfinite(res.u[0] + res.u[1]):  # never reached in the tests; never a NaN out
             self.mpc.reset()
             return self.safe_command(f"the MPC returned a non-finite command ({res.status})")
@@ -220,6 +272,7 @@ class ControllerCore:
         if qp_note:  # both said when the reference had a warning of its own
             level, message = WARN, (qp_note if level == OK else f"{message}; {qp_note}")
         self.psi_cont = psi
+        self._last_meas = (int(t_ns), x_meas_cont)
         self.last_stamp_ns = int(t_ns)
         self.last_step_ns = t_step
         self.last_plan_ns = t_plan

@@ -44,11 +44,11 @@ _jit = model._jit
 # Float workspace parts, in order. Sizes in terms of N (prediction), Nc (control), nz (QP
 # variables), m (QP rows), nP / nA (stored values of P / A).
 FLOAT_PARTS = ("A", "B", "cvec", "sched_x", "sched_u", "xf", "Gs", "P", "Mt",
-               "q", "l", "u", "z0", "Px", "Ax", "vp", "lim", "dscale", "r2", "q2")
+               "q", "l", "u", "z0", "Px", "Ax", "vp", "lim", "dscale", "r2", "q2", "servo", "dist", "su_ap")
 INT_PARTS = ("dims", "ncols", "hold", "P_idx", "A_idx", "apos")
 # the parts' indices, for the kernels: ws[o[F_A]:o[F_A + 1]] is A, flat
 (F_A, F_B, F_CVEC, F_SX, F_SU, F_XF, F_GS, F_P, F_MT, F_Q, F_L, F_U, F_Z0, F_PX, F_AX, F_VP, F_LIM,
- F_DSCALE, F_R2, F_Q2) = range(len(FLOAT_PARTS))
+ F_DSCALE, F_R2, F_Q2, F_SERVO, F_DIST, F_SUAP) = range(len(FLOAT_PARTS))
 I_DIMS, I_NCOLS, I_HOLD, I_PIDX, I_AIDX, I_APOS = range(len(INT_PARTS))
 N_DIMS = 8  # dims = (N, Nc, nz, m, nP, nA, first delta row, first soft row)
 F0 = N_DIMS                        # then the float parts' offsets,
@@ -61,7 +61,7 @@ def float_shapes(N, Nc, nz, m, nP, nA):
     nP / nA stored values of P / A."""
     nd = 2 * Nc
     return ((N, 6, 6), (N, 6, 2), (N, 6), (N, 6), (N, 2), (N + 1, 6), (N, 6, nd), (nz, nz), (nz, m),
-            (nz,), (m,), (m,), (nz,), (nP,), (nA,), (7,), (7,), (nd,), (nd,), (N, 6))
+            (nz,), (m,), (m,), (nz,), (nP,), (nA,), (7,), (7,), (nd,), (nd,), (N, 6), (N + 4,), (6,), (N, 2))
 
 
 def int_shapes(N, Nc, nP, nA):
@@ -82,6 +82,16 @@ class Workspace:
     increment a. ``vp`` = (m, Iz, Cf, Cr, lf, lr, mu g); ``lim`` = (vx_min, vx_max, Vy ratio,
     accel_min, accel_max, delta_max, Ts); ``dims`` = (N, Nc, nz, m, nP, nA, first delta row,
     first soft row), then the offsets.
+
+    Steering servo (first-order lag tau, ``servo_tau``): ``servo`` = (s0, alpha, beta, on,
+    beta alpha^0 .. beta alpha^(N-1)) with s0 the servo's angle at the plan's start, alpha =
+    exp(-Ts / tau), beta = tau (1 - alpha) / Ts; ``on`` = 1 when tau > 0. The steering the
+    prediction applies in step i is the servo angle's exact mean over the step,
+    dbar_i = beta s_i + (1 - beta) c_i with s_{i+1} = alpha s_i + (1 - alpha) c_i (c: commands);
+    so the applied steering is u_prev + beta alpha^i (s0 - u_prev) (free) plus, per increment l <= i,
+    (1 - beta alpha^(i - l)) du_l. ``dist``: the disturbance's increment per step (Ts times the
+    estimated Vx', Vy', yaw rate' disturbance), added to every step's affine term. ``su_ap``:
+    the scheduling inputs with the servo (the previous plan's commands, filtered from s0).
     """
 
     def __init__(self, N, Nc, nz, m, nP, nA, r_delta, r_soft):
@@ -208,14 +218,19 @@ def _assemble(ws, wi, x0, u_prev, ref, warm, shift_warm):
     ncols = wi[io[I_NCOLS]:io[I_NCOLS + 1]]
     apos = wi[io[I_APOS]:io[I_APOS + 1]].reshape((6, N, nd))
     vx_min, vx_max, ratio, acc_min, acc_max, dmax, ts = lim[0], lim[1], lim[2], lim[3], lim[4], lim[5], lim[6]
+    servo = ws[o[F_SERVO]:o[F_SERVO + 1]]
+    dist = ws[o[F_DIST]:o[F_DIST + 1]]
+    s_on = servo[3] != 0.0
     u0, u1 = u_prev[0], u_prev[1]
     for j in range(6):
         xf[0, j] = x0[j]
-    # free response x_{i+1} = Ad x_i + Bd u_prev + c and sensitivity Gs_i = Ad Gs_{i-1} + Bd S
+    # free response x_{i+1} = Ad x_i + Bd u_prev + c (+ dist) and sensitivity Gs_i = Ad Gs_{i-1} + Bd S
+    # (with the servo: the applied steering's free part, and each increment's filtered step)
     for i in range(N):
         Ai, Bi = A[i], B[i]
+        uf0 = u0 + servo[4 + i] * (servo[0] - u0) if s_on else u0
         for r in range(6):
-            s = cvec[i, r] + Bi[r, 0] * u0 + Bi[r, 1] * u1
+            s = cvec[i, r] + Bi[r, 0] * uf0 + Bi[r, 1] * u1 + dist[r]
             for j in range(6):
                 s += Ai[r, j] * xf[i, j]
             xf[i + 1, r] = s
@@ -244,7 +259,10 @@ def _assemble(ws, wi, x0, u_prev, ref, warm, shift_warm):
             for a in range(ncp, nc):
                 G[r, a] = 0.0
             for a in range(nc):
-                G[r, a] += Bi[r, a % 2] * dscale[a]
+                if s_on and a % 2 == 0:
+                    G[r, a] += Bi[r, 0] * dscale[a] * (1.0 - servo[4 + i - a // 2])
+                else:
+                    G[r, a] += Bi[r, a % 2] * dscale[a]
     # Hessian 2 Gs'Q Gs + 2 R and gradient, written straight into OSQP's values: the upper
     # triangle in CSC, column a holding rows 0..a at a (a + 1) / 2 (the slack diagonal after it
     # is constant); P[c, a] = P[a, c], so it is accumulated as the lower triangle's row a
@@ -320,11 +338,47 @@ def step_assemble(ws, wi, x0, u_prev, ref, prev_x, prev_u, prev_du, has_prev, mo
     ``lpv-thesis`` (LPV form on the shifted previous prediction, with / without the heading
     columns), 2 ``ltv`` (Jacobian at the state and last input), 3 ``lti`` (the model already in
     the workspace)."""
-    if model <= 1:
-        _lpv_model(ws, wi, x0, u_prev, prev_x, prev_u, has_prev, model == 0)
-    elif model == 2:
-        ltv_model(ws, wi, x0, u_prev)
+    if model <= 2:
+        us, pu = _servo_schedule(ws, wi, u_prev, prev_u, has_prev)
+        if model <= 1:
+            _lpv_model(ws, wi, x0, us, prev_x, pu, has_prev, model == 0)
+        else:
+            ltv_model(ws, wi, x0, us)
     _assemble(ws, wi, x0, u_prev, ref, prev_du, True)
+
+
+@_jit
+def _servo_schedule(ws, wi, u_prev, prev_u, has_prev):
+    """The inputs the model is scheduled / linearised on: without the servo (u_prev, prev_u)
+    themselves; with it, (s0, a_prev) and the previous plan's commands shifted by one step and
+    filtered by the servo from s0 (in su_ap, at the index the shifted plan is read from)."""
+    N = wi[0]
+    o = _foff(wi)
+    servo = ws[o[F_SERVO]:o[F_SERVO + 1]]
+    if servo[3] == 0.0:
+        return u_prev, prev_u
+    us = np.empty(2)
+    us[0], us[1] = servo[0], u_prev[1]
+    if not has_prev:
+        return us, prev_u
+    ap = ws[o[F_SUAP]:o[F_SUAP + 1]].reshape((N, 2))
+    s, alpha, beta = servo[0], servo[1], servo[2]
+    ap[0, 0], ap[0, 1] = prev_u[0, 0], prev_u[0, 1]
+    for i in range(N - 1):  # step i of the new plan reads prev_u[i + 1]: the command c_i
+        c = prev_u[i + 1, 0]
+        ap[i + 1, 0] = beta * s + (1.0 - beta) * c
+        ap[i + 1, 1] = prev_u[i + 1, 1]
+        s = alpha * s + (1.0 - alpha) * c
+    return us, ap
+
+
+@_jit
+def servo_schedule(ws, wi, u_prev, prev_u, has_prev, us_out, pu_out):
+    """:func:`_servo_schedule` into us_out (2,) and pu_out (N, 2) (for the general path and tests)."""
+    us, pu = _servo_schedule(ws, wi, u_prev, prev_u, has_prev)
+    us_out[0], us_out[1] = us[0], us[1]
+    for i in range(pu.shape[0]):
+        pu_out[i, 0], pu_out[i, 1] = pu[i, 0], pu[i, 1]
 
 
 @_jit

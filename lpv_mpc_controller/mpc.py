@@ -251,6 +251,7 @@ class MPC:
         ws.vp[:] = (p.mass, p.inertia_z, p.cornering_front, p.cornering_rear, p.lf, p.lr, p.mu * p.g)
         ws.lim[:] = (c.vx_min, c.vx_max, c.vy_ratio, c.accel_min, c.accel_max, c.delta_max, self.ts)
         self.dscale[:] = np.tile([c.ddelta_max, c.daccel_max], Nc)
+        self._init_servo(self.cfg.mpc.servo_tau)
         Mt = self.Mt
         Mt[np.arange(nd), np.arange(nd)] = 1.0
         for j in range(Nc):
@@ -292,11 +293,79 @@ class MPC:
         self._no_prev = (np.zeros((N + 1, 6)), np.zeros((N, 2)))
         self._xs = np.empty((N + 1, 6))  # nmpc's rollout between re-linearisations
         self._S0 = np.zeros((6, nd))
+        self._pu_sched = None  # numpy path: the previous plan _schedule reads when the servo filters it
+        self._sched_in = (np.zeros(2), np.zeros((N, 2)))  # compiled general path: servo_schedule's output
         self._warm = np.zeros((Nc, 2))
         # per-step views used by _condense (the arrays are allocated once and updated in place)
         self._cviews = [(self.A[i], self.xf[i], self.xf[i + 1], i, self.G[i],
                          self.G[i].reshape(6, Nc, 2)[:, :self.k_active[i], :], self.B[i][:, None, :])
                         for i in range(N)]
+
+    def _init_servo(self, tau):
+        """Constants of the steering servo the prediction assumes (first-order lag ``tau``, 0: none).
+
+        With the servo, the road-wheel angle the model sees in step i is the servo angle's exact mean
+        over the step (ZOH command c_i): dbar_i = beta s_i + (1 - beta) c_i, s_{i+1} = alpha s_i +
+        (1 - alpha) c_i, alpha = exp(-Ts / tau), beta = tau (1 - alpha) / Ts, from the servo's angle s0
+        at the plan's start. It is linear in the increments, so only the free response and the
+        sensitivity change (kernels.Workspace)."""
+        N, ts = self.N, self.ts
+        sv = self.ws.servo
+        sv[:] = 0.0
+        self.servo_tau = float(tau)
+        self._servo_on = self.servo_tau > 0.0
+        self._servo_H = None
+        if not self._servo_on:
+            return
+        alpha = math.exp(-ts / self.servo_tau)
+        beta = self.servo_tau * (1.0 - alpha) / ts
+        sv[1], sv[2], sv[3] = alpha, beta, 1.0
+        sv[4:] = beta * alpha ** np.arange(N)
+        # numpy path: the factor of each increment's effect on step i's applied input (steering:
+        # its filtered step 1 - beta alpha^(i - l); acceleration: 1)
+        self._servo_H = []
+        for i in range(N):
+            k = self.k_active[i]
+            h = np.ones((k, 2))
+            h[:, 0] = 1.0 - sv[4 + i - np.arange(k)]
+            self._servo_H.append(h)
+
+    def set_disturbance(self, d):
+        """The estimated additive disturbance (Vx', Vy', yaw rate') [m/s^2, m/s^2, rad/s^2], held over
+        the horizon: Ts d enters every step's affine term (None or zeros: off)."""
+        dist = self.ws.dist
+        dist[:] = 0.0
+        if d is not None:
+            dist[0], dist[1], dist[3] = self.ts * d[0], self.ts * d[1], self.ts * d[2]
+
+    def applied_plan(self, u_plan, s0):
+        """The inputs the prediction applies for the command plan u_plan (N, 2): steering filtered by the
+        servo from its angle s0 (mean over each step), acceleration as commanded; u_plan itself when
+        the servo is off."""
+        if not self._servo_on:
+            return u_plan
+        sv = self.ws.servo
+        alpha, beta = sv[1], sv[2]
+        out = np.array(u_plan, dtype=float)
+        s = float(s0)
+        for i in range(out.shape[0]):
+            c = out[i, 0]
+            out[i, 0] = beta * s + (1.0 - beta) * c
+            s = alpha * s + (1.0 - alpha) * c
+        return out
+
+    def _servo_schedule(self, u_prev, has_prev):
+        """Reference of kernels.servo_schedule: (u to linearise at, previous plan to schedule on)."""
+        pu = self.prev_u_plan if has_prev else self._no_prev[1]
+        if not self._servo_on:
+            return u_prev, pu
+        s0 = self.ws.servo[0]
+        us = np.array([s0, u_prev[1]])
+        if not has_prev:
+            return us, pu
+        ap = pu.copy()
+        ap[1:] = self.applied_plan(pu[1:], s0)
+        return us, ap
 
     def set_weights(self, weights):
         """Change Q and R (takes effect at the next step; sparsity unchanged)."""
@@ -365,8 +434,9 @@ class MPC:
         else:
             self.sched_x[:] = self.prev_x_pred[1:]
             self.sched_x[0] = x0
-            self.sched_u[:N - 1] = self.prev_u_plan[1:]
-            self.sched_u[N - 1] = self.prev_u_plan[N - 1]
+            pu = self.prev_u_plan if self._pu_sched is None else self._pu_sched  # (with the servo: filtered)
+            self.sched_u[:N - 1] = pu[1:]
+            self.sched_u[N - 1] = pu[N - 1]
         vmin = self.c.vx_min
         np.maximum(self.sched_x[:, 0], vmin, out=self.sched_x[:, 0])
 
@@ -376,11 +446,18 @@ class MPC:
 
     def _lpv_model(self, x0, u_prev, heading: bool):
         """Ad = I + Ts A(sched), Bd = Ts B(sched) of the thesis LPV form, written in place."""
-        if not self.compiled:
-            return self._lpv_model_numpy(x0, u_prev, heading)
         has_prev = self.prev_x_pred is not None
-        px, pu = (self.prev_x_pred, self.prev_u_plan) if has_prev else self._no_prev
-        kernels.lpv_model(self.ws.f, self.ws.i, x0, u_prev, px, pu, has_prev, heading)
+        if not self.compiled:
+            us, self._pu_sched = self._servo_schedule(u_prev, has_prev)
+            try:
+                return self._lpv_model_numpy(x0, us, heading)
+            finally:
+                self._pu_sched = None
+        px = self.prev_x_pred if has_prev else self._no_prev[0]
+        us, pu = self._sched_in
+        kernels.servo_schedule(self.ws.f, self.ws.i, u_prev, self.prev_u_plan if has_prev else self._no_prev[1],
+                               has_prev, us, pu)
+        kernels.lpv_model(self.ws.f, self.ws.i, x0, us, px, pu, has_prev, heading)
 
     def _lpv_model_numpy(self, x0, u_prev, heading: bool):
         """Reference implementation of :meth:`_lpv_model`: :func:`model.lpv` (the model's one
@@ -426,6 +503,8 @@ class MPC:
         return Jx, Ju
 
     def _ltv_model(self, x0, u_prev):
+        if self._servo_on:  # linearised at the servo's angle, not at the last command
+            u_prev = np.array([self.ws.servo[0], u_prev[1]])
         if self.compiled:
             return kernels.ltv_model(self.ws.f, self.ws.i, x0, u_prev)
         x = np.asarray(x0, dtype=float).reshape(1, 6).copy()
@@ -444,14 +523,24 @@ class MPC:
         x_{i+1} = Ad_i x_i + Bd_i u_i + c_i with u_i = u_prev + sum_{l <= min(i, Nc-1)} du_l."""
         xf = self.xf
         xf[0] = x0
-        drive = np.matmul(self.B, u_prev)
+        if self._servo_on:  # the applied steering: the servo's free response from s0
+            sv = self.ws.servo
+            uf = u_prev[0] + sv[4:] * (sv[0] - u_prev[0])
+            drive = self.B[:, :, 0] * uf[:, None] + self.B[:, :, 1] * u_prev[1]
+        else:
+            drive = np.matmul(self.B, u_prev)
         drive += self.cvec
+        drive += self.ws.dist
         S = self._S0
+        H = self._servo_H
         for Ai, xi, xn, di, Gi, Gv, Bv in self._cviews:
             np.dot(Ai, xi, out=xn)
             xn += drive[di]
             np.matmul(Ai, S, out=Gi)
-            Gv += Bv
+            if H is None:
+                Gv += Bv
+            else:
+                Gv += Bv * H[di][None]
             S = Gi
         return xf, self.G
 
@@ -602,12 +691,15 @@ class MPC:
         return du
 
     # ------------------------------------------------------------------ step
-    def step(self, x0, u_prev, ref) -> MPCResult:
+    def step(self, x0, u_prev, ref, servo0=None) -> MPCResult:
         """One control step from state ``x0`` (heading continuous), previous input ``u_prev`` and
-        reference states ``ref`` (Np, 6) for the predicted steps 1..Np."""
+        reference states ``ref`` (Np, 6) for the predicted steps 1..Np. ``servo0``: the steering
+        servo's angle at the plan's start (``servo_tau`` > 0; default: the previous command's angle)."""
         t0 = time.perf_counter()
         x0 = np.ascontiguousarray(x0, dtype=float)
         u_prev = np.ascontiguousarray(u_prev, dtype=float)
+        if self._servo_on:
+            self.ws.servo[0] = u_prev[0] if servo0 is None else float(servo0)
         ref = np.ascontiguousarray(ref, dtype=float)
         f = self.formulation
         if f == "lti" and self.operating_point is None:
@@ -647,9 +739,13 @@ class MPC:
         info = ext.info
         return self._finish(ext.solution.x, info, u_prev, t0, info.iter, info.solve_time, info.update_time, 1)
 
-    def _rollout(self, x0, u_plan):
-        """Nonlinear Euler rollout of the controller model (what nmpc's horizon problem uses)."""
+    def _rollout(self, x0, u_plan, applied=False):
+        """Nonlinear Euler rollout of the controller model (what nmpc's horizon problem uses) under
+        the command plan u_plan (through the servo from its angle at the plan's start), or under
+        the applied inputs themselves when ``applied``."""
         N, ts, p = self.N, self.ts, self.p
+        if not applied:
+            u_plan = self.applied_plan(u_plan, self.ws.servo[0])
         if self.compiled:
             xs = np.empty((N + 1, 6))
             kernels.rollout(self.ws.f, self.ws.i, x0, np.ascontiguousarray(u_plan, dtype=float), xs, False)
@@ -680,13 +776,14 @@ class MPC:
                     break  # no time for another re-linearisation: keep the last plan
                 settings.time_limit = max(0.9 * left, 1e-7)  # positive: OSQP refuses 0
                 ext.update_settings(settings)
+            ua = self.applied_plan(u_plan, self.ws.servo[0])  # (with the servo: what the wheels get)
             if self.compiled:
-                kernels.rollout(self.ws.f, self.ws.i, x0, u_plan, self._xs, True)
+                kernels.rollout(self.ws.f, self.ws.i, x0, np.ascontiguousarray(ua), self._xs, True)
             else:
-                xs = self._rollout(x0, u_plan)
-                Ad, Bd = self._linearise_along(xs[:-1], u_plan)
+                xs = self._rollout(x0, ua, applied=True)
+                Ad, Bd = self._linearise_along(xs[:-1], ua)
                 self.cvec[:] = (xs[1:] - np.matmul(Ad, xs[:-1, :, None])[:, :, 0]
-                                - np.matmul(Bd, u_plan[:, :, None])[:, :, 0])
+                                - np.matmul(Bd, ua[:, :, None])[:, :, 0])
             z, info = self._solve_qp(x0, u_prev, ref, du)
             iters += info.iter
             solve_s += info.solve_time
@@ -703,6 +800,8 @@ class MPC:
         out = self._finish(z, info, u_prev, t0, iters, solve_s, update_s, n_qp)
         if out.solved:
             # report the nonlinear prediction of the converged plan
-            out.x_pred = self._rollout(x0, out.u_plan)
+            # (with a disturbance estimate the QP's prediction, which holds it, is kept: the rollout has none)
+            if not self.ws.dist.any():
+                out.x_pred = self._rollout(x0, out.u_plan)
             self.prev_x_pred = out.x_pred
         return out

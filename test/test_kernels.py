@@ -175,3 +175,34 @@ def test_weights_changed_at_run_time_reach_the_compiled_qp():
     for name in ("Px", "q"):
         b = getattr(ref_impl, name)
         assert np.allclose(getattr(fast, name), b, rtol=0, atol=1e-9 * max(1.0, float(np.max(np.abs(b))))), name
+
+
+@needs_numba
+@pytest.mark.parametrize("formulation", CONTROLLERS)
+def test_compiled_equals_numpy_with_servo_and_disturbance(formulation):
+    """The steering servo in the prediction (servo_tau) and the disturbance in the affine term: the
+    compiled and the numpy paths build the same QP, and both differ from the QP without them."""
+    cfg, points = states_along("u_shape", formulation, n=4)
+    mpc = dataclasses.replace(cfg.mpc, servo_tau=0.08, nmpc_max_iter=1 if formulation == "nmpc" else cfg.mpc.nmpc_max_iter)
+    cfg = cfg.replace(mpc=mpc)
+    fast, ref_impl = MPC(cfg, compiled=True), MPC(cfg, compiled=False)
+    plain = MPC(cfg.replace(mpc=dataclasses.replace(mpc, servo_tau=0.0)), compiled=False)
+    if formulation == "lti":
+        for m in (fast, ref_impl, plain):
+            m.set_operating_point([15.0, 0, 0, 0, 0, 0], [0.0, 0.2])
+    dist = (0.3, -0.2, 0.05)
+    for x, u_prev, ref, *prev in points:
+        for m in (fast, ref_impl):
+            load(m, prev)
+            m.set_disturbance(dist)
+            m.step(x, u_prev, ref, servo0=u_prev[0] + 0.01)
+        load(plain, prev)
+        plain.step(x, u_prev, ref)
+        for name in QP_DATA:
+            a, b = getattr(fast, name), getattr(ref_impl, name)
+            scale = max(1.0, float(np.max(np.abs(b[np.abs(b) < 1e29]))))
+            assert np.allclose(a, b, rtol=0, atol=1e-9 * scale), (name, float(np.max(np.abs(a - b))))
+        for name in ("A", "B", "cvec"):
+            assert np.allclose(getattr(fast, name), getattr(ref_impl, name), rtol=0, atol=1e-12), name
+        assert not np.allclose(fast.xf, plain.xf, rtol=0, atol=1e-6)
+        assert not np.allclose(fast.Gs, plain.Gs, rtol=0, atol=1e-6)
