@@ -8,8 +8,15 @@ configured (the thesis's Chevrolet parameters) or, with ``--vehicle-from-plant``
 equivalent linear-tyre parameters. Columns: cross-track RMS / max [m], outcome, p99 of the
 controller step [ms], RMS steering rate of the commands [rad/s].
 
-Usage: python bench/robustness.py [--workers 2] [--results out/robustness.jsonl] [--scenarios ramp,parabola,u_shape,lane_change]
-       [--plants linear,linear-servo-delay,pacejka-dry,pacejka-snow,cr-st,cr-std,cr-mb] [--duration T]
+The controller's robustness options (docs/robust.md): ``--controller-servo auto|T`` (the servo the
+prediction assumes: ``auto`` = the plant's servo_tau, default 0), ``--controller-delay auto|D``
+(actuation_delay; ``auto`` = the plant's delay), ``--disturbance-gain G``; ``--models
+default,matched`` chooses the vehicle-model columns to run. Plant ``linear-servo0.1-delay0.05``:
+the linear plant with a 0.1 s servo (no rate limit) and a 0.05 s delay (target (c)).
+
+Usage: python bench/robustness.py [--workers 2] [--results out/robustness.jsonl] [--scenarios ramp,parabola,u_shape,lane_change[,dlc_untimed]]
+       [--plants linear,linear-servo-delay,pacejka-dry,pacejka-snow,cr-st,cr-std,cr-mb,linear-servo0.1-delay0.05] [--duration T]
+       [--controller-servo auto|T] [--controller-delay auto|D] [--disturbance-gain G] [--models default,matched] [--preset auto|thesis|default]
 """
 import argparse
 import concurrent.futures as cf
@@ -21,6 +28,20 @@ import time
 import numpy as np
 
 SCENARIOS = ("ramp", "parabola", "u_shape", "lane_change")
+OPTIONAL = ("dlc_untimed",)  # the same double lane change untimed (a planner's path), speed planned, 10 m/s
+
+
+def make_scenario(name):
+    from reference_publisher.references import UntimedPath, make_reference
+    if name == "dlc_untimed":
+        xs = np.linspace(0.0, 200.0, 801)
+        z1 = 2.4 / 25.0 * (xs - 45.0) - 1.2
+        z2 = 2.4 / 21.95 * (xs - 95.0) - 1.2
+        ys = 3.5 / 2 * (1 + np.tanh(z1)) - 3.5 / 2 * (1 + np.tanh(z2))
+        # 16 s: the manoeuvre (x = 45-130 m) and 30 m after it, before the stop at the path's end (at
+        # 1.1 vx_min the CommonRoad cars leave the Vx domain whatever the controller does)
+        return UntimedPath(xs, ys, target_speed=10.0, name="dlc_untimed", sim_time=16.0)
+    return make_reference(name)
 PLANTS = ("linear", "linear-servo-delay", "pacejka-dry", "pacejka-snow", "cr-st", "cr-std", "cr-mb")
 
 
@@ -32,6 +53,8 @@ def plant_cases(names):
             out.append(plant_config("linear"))
         elif name == "linear-servo-delay":
             out.append(plant_config("linear").replace(servo_tau=0.05, servo_rate=0.4, delay=0.1))
+        elif name == "linear-servo0.1-delay0.05":
+            out.append(plant_config("linear").replace(servo_tau=0.1, delay=0.05))
         elif name.startswith("pacejka-"):
             out.append(plant_config("pacejka", name.split("-", 1)[1]))
         else:
@@ -39,23 +62,43 @@ def plant_cases(names):
     return out
 
 
+def controller_options(plant, servo, delay, gain, preset="auto"):
+    """The MPCSettings fields of the robustness options for this plant ("auto": the plant's value),
+    and the preset (auto: the thesis setting on ramp / parabola / u_shape, the shipped default otherwise)."""
+    pick = lambda v, own: own if v == "auto" else float(v)  # noqa: E731
+    out = {"servo_tau": pick(servo, plant.servo_tau), "actuation_delay": pick(delay, plant.delay),
+           "disturbance_gain": float(gain)}
+    if preset != "auto":
+        out["preset"] = preset
+    return out
+
+
+def options_label(opts):
+    return ", ".join(f"{k} {v:g}" if not isinstance(v, str) else f"preset {v}"
+                     for k, v in opts.items() if v) or "none"
+
+
 def run_case(case):
-    """One closed loop: (plant config, scenario, matched, duration) -> figures."""
-    plant, scenario, matched, duration = case
+    """One closed loop: (plant config, scenario, matched, duration, controller options) -> figures."""
+    plant, scenario, matched, duration, opts = case
+    opts = dict(opts)
+    preset = opts.pop("preset", "auto")
+    import dataclasses
     from av_plant_sim.plants import equivalent_vehicle
     from lpv_mpc_av.params import default_controller_config, thesis_preset
     from lpv_mpc_av.sim import simulate
-    from reference_publisher.references import make_reference
-    cfg = thesis_preset(scenario, "lpv") if scenario in ("ramp", "parabola", "u_shape") else \
+    thesis = preset == "thesis" or (preset == "auto" and scenario in ("ramp", "parabola", "u_shape"))
+    cfg = thesis_preset(scenario if scenario in ("ramp", "parabola", "u_shape") else "ramp", "lpv") if thesis else \
         default_controller_config().replace(formulation="lpv")
     base_vehicle = cfg.vehicle
     if matched:
         cfg = cfg.replace(vehicle=equivalent_vehicle(plant, cfg.vehicle))
+    cfg = cfg.replace(mpc=dataclasses.replace(cfg.mpc, **opts))
     t0 = time.perf_counter()
-    r = simulate(make_reference(scenario), cfg, duration=duration, plant=plant, plant_vehicle=base_vehicle)
+    r = simulate(make_scenario(scenario), cfg, duration=duration, plant=plant, plant_vehicle=base_vehicle)
     m = r.metrics
     ddelta = np.diff(np.concatenate([[0.0], r.inputs[:, 0]])) / cfg.mpc.ts if len(r.inputs) else np.zeros(1)
-    return {"plant": plant.label(), "scenario": scenario, "matched": matched,
+    return {"plant": plant.label(), "scenario": scenario, "matched": matched, "options": options_label(opts),
             "rms": m.get("cross_track_rms_m", float("nan")), "max": m.get("cross_track_max_m", float("nan")),
             "outcome": (r.aborted.split(":")[0] + f" ({r.t[-1]:.0f} s)") if r.aborted else "completed",
             "qp_failures": r.qp_failures,
@@ -71,17 +114,30 @@ def main():
     ap.add_argument("--duration", type=float, default=None, help="simulated time (default: each scenario's)")
     ap.add_argument("--results", default=None, metavar="FILE.jsonl",
                     help="append each run's figures here as it completes, and skip the runs already in it")
+    ap.add_argument("--controller-servo", default="0", help="servo_tau of the prediction: auto (the plant's) or seconds")
+    ap.add_argument("--controller-delay", default="0", help="actuation_delay: auto (the plant's) or seconds")
+    ap.add_argument("--disturbance-gain", type=float, default=0.0)
+    ap.add_argument("--models", default="default,matched", help="vehicle models to run: default,matched")
+    ap.add_argument("--preset", choices=("auto", "thesis", "default"), default="auto",
+                    help="auto: the thesis setting (Np = Nc = 10, its weights) on ramp / parabola / u_shape, "
+                         "config/controller.yaml (Np 30, Nc 15) on the others; thesis / default: that one everywhere")
     args = ap.parse_args()
     from lpv_mpc_av.parallel import ProcessPoolEvaluator
     plants = plant_cases(args.plants.split(","))
     scenarios = args.scenarios.split(",")
-    cases = [(p, s, matched, args.duration) for p in plants for s in scenarios for matched in (False, True)]
+    models = [m == "matched" for m in args.models.split(",")]
+    key = lambda r: (r["plant"], r["scenario"], r["matched"], r.get("options", "none"))  # noqa: E731
+    cases = [(p, s, matched, args.duration,
+              controller_options(p, args.controller_servo, args.controller_delay, args.disturbance_gain, args.preset))
+             for p in plants for s in scenarios for matched in models]
     done = []
     if args.results and os.path.exists(args.results):
         with open(args.results) as fh:
             done = [json.loads(line) for line in fh if line.strip()]
-    have = {(r["plant"], r["scenario"], r["matched"]) for r in done}
-    todo = [c for c in cases if (c[0].label(), c[1], c[2]) not in have]
+    wanted = {(c[0].label(), c[1], c[2], options_label(c[4])) for c in cases}
+    done = [r for r in done if key(r) in wanted]
+    have = {key(r) for r in done}
+    todo = [c for c in cases if (c[0].label(), c[1], c[2], options_label(c[4])) not in have]
     t0 = time.perf_counter()
     results = list(done)
     # the evaluators map objectives to floats; these runs return dicts, so use the same pool directly
@@ -99,17 +155,23 @@ def main():
     wall = time.perf_counter() - t0
     by = {(r["plant"], r["scenario"], r["matched"]): r for r in results}
     print(f"# robustness: lpv (preset auto), {len(cases)} closed loops ({len(todo)} run now) on {args.workers} "
-          f"workers in {wall:.0f} s")
-    print("| plant | scenario | cross-track RMS [m] | max [m] | outcome | p99 step [ms] | steering rate RMS [rad/s] "
-          "| matched model: RMS [m] | max [m] | outcome |")
-    print("|---|---|---:|---:|---|---:|---:|---:|---:|---|")
-    for p in plants:
-        for s in scenarios:
-            a, b = by[(p.label(), s, False)], by[(p.label(), s, True)]
+          f"workers in {wall:.0f} s; controller options: servo {args.controller_servo}, delay "
+          f"{args.controller_delay}, disturbance gain {args.disturbance_gain:g}, preset {args.preset}")
+    head = {False: "default model", True: "matched model"}
+    print("| plant | scenario | controller options | " + " | ".join(
+        f"{head[m]}: RMS [m] | max [m] | outcome | p99 step [ms] | steering rate RMS [rad/s]" for m in models) + " |")
+    print("|---|---|---|" + "---:|---:|---|---:|---:|" * len(models))
+    for c in cases:
+        if c[2] != models[0]:
+            continue
+        p, s = c[0], c[1]
+        cells = []
+        for m in models:
+            a = by[(p.label(), s, m)]
             qa = f", {a['qp_failures']} QP failures" if a["qp_failures"] else ""
-            qb = f", {b['qp_failures']} QP failures" if b["qp_failures"] else ""
-            print(f"| {p.label()} | {s} | {a['rms']:.4f} | {a['max']:.4f} | {a['outcome']}{qa} | {a['p99_ms']:.3f} | "
-                  f"{a['steer_rate_rms']:.4f} | {b['rms']:.4f} | {b['max']:.4f} | {b['outcome']}{qb} |", flush=True)
+            cells.append(f"{a['rms']:.4f} | {a['max']:.4f} | {a['outcome']}{qa} | {a['p99_ms']:.3f} | "
+                         f"{a['steer_rate_rms']:.4f}")
+        print(f"| {p.label()} | {s} | {options_label(c[4])} | " + " | ".join(cells) + " |", flush=True)
     slow = max(results, key=lambda r: r["wall_s"])
     print(f"\nslowest run: {slow['plant']} / {slow['scenario']}: {slow['wall_s']:.1f} s")
 

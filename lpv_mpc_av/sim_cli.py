@@ -34,6 +34,10 @@ def add_config_arguments(p):
     p.add_argument("--control-horizon", type=int, default=None, help="control horizon Nc (default: = Np)")
     p.add_argument("--actuation-delay", type=float, default=None,
                    help="actuation delay the controller compensates [s] (default: the preset's, 0)")
+    p.add_argument("--servo-tau", type=float, default=None,
+                   help="steering-servo time constant the controller's prediction assumes [s] (default 0: none; docs/robust.md)")
+    p.add_argument("--disturbance-gain", type=float, default=None,
+                   help="offset-free tracking: gain of the disturbance estimate in [0, 1] (default 0: off; docs/robust.md)")
     p.add_argument("--weights", default=None,
                    help="'thesis' (per-scenario thesis weights), a scenario name, or a YAML file "
                         "(controller node format, e.g. tune's weights.yaml)")
@@ -85,6 +89,9 @@ def build_config(args, controller: str):
         kw["control_horizon"] = args.control_horizon
     if getattr(args, "actuation_delay", None) is not None:
         kw["actuation_delay"] = args.actuation_delay
+    for name in ("servo_tau", "disturbance_gain"):
+        if getattr(args, name, None) is not None:
+            kw[name] = getattr(args, name)
     if kw:
         cfg = cfg.replace(mpc=dataclasses.replace(mpc, **kw))
     if args.weights is not None:
