@@ -1,7 +1,6 @@
 """Robustness in the controller (docs/robust.md): the steering servo in the prediction
 (``servo_tau``) and offset-free tracking (``disturbance_gain``). Mechanisms, not timings."""
 import dataclasses
-import math
 
 import numpy as np
 import pytest
@@ -118,18 +117,24 @@ def test_applied_plan_is_the_servo_mean_over_each_step():
     assert MPC(cfg, compiled=False).applied_plan(cmds, 0.0) is cmds  # servo off: the commands
 
 
-@pytest.mark.parametrize("mismatch", ["rolling_resistance", "yaw_moment"])
+@pytest.mark.parametrize("mismatch", ["rolling_resistance", "rolling_resistance_delay_servo", "yaw_moment"])
 def test_a_steady_mismatch_gives_no_steady_error_with_the_disturbance_estimate(mismatch):
     """On a steady straight at 15 m/s: a plant with 5x the model's rolling resistance (mu 0.1 against
     0.02) leaves a clear steady along-track error without the estimator, none with it; so does a
-    constant yaw moment (1 rad/s^2 of yaw acceleration: road camber, a pulling brake) across the track."""
+    constant yaw moment (1 rad/s^2 of yaw acceleration: road camber, a pulling brake) across the track.
+    With a 0.1 s actuation delay and a 0.05 s servo (plant and controller) the estimate works through
+    the delay compensation."""
     cfg = P.default_controller_config()
     ref = Straight()
     err = {}
     for g in (0.0, 0.5):
         c = cfg.replace(mpc=dataclasses.replace(cfg.mpc, disturbance_gain=g))
-        if mismatch == "rolling_resistance":
-            r = simulate(ref, c, plant_vehicle=dataclasses.replace(cfg.vehicle, mu=0.1))
+        if mismatch.startswith("rolling_resistance"):
+            plant = None
+            if mismatch.endswith("delay_servo"):
+                c = c.replace(mpc=dataclasses.replace(c.mpc, actuation_delay=0.1, servo_tau=0.05))
+                plant = P.plant_config("linear").replace(delay=0.1, servo_tau=0.05)
+            r = simulate(ref, c, plant_vehicle=dataclasses.replace(cfg.vehicle, mu=0.1), plant=plant)
             xs, t = r.states[1:], r.t[1:]
         else:
             xs = run_with_disturbance(c, ref, (0.0, 0.0, 1.0))
