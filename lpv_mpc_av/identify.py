@@ -233,10 +233,10 @@ def write_params(fit_result: Fit, path, base_params: dict | None = None) -> path
     params = dict(base_params or {})
     v = fit_result.vehicle
     params.update({f.name: float(getattr(v, f.name)) for f in dataclasses.fields(v)})
-    if fit_result.delay > 0 or fit_result.servo_tau > 0:
-        # the controller compensates the identified dead time; a servo lag acts like about its
-        # time constant of delay on slow inputs (the controller has no servo model yet)
-        params["actuation_delay"] = float(round(fit_result.delay + fit_result.servo_tau, 4))
+    if fit_result.delay > 0:  # the controller compensates the identified dead time
+        params["actuation_delay"] = float(round(fit_result.delay, 4))
+    if fit_result.servo_tau > 0:  # and predicts with the identified servo (docs/robust.md)
+        params["servo_tau"] = float(round(fit_result.servo_tau, 4))
     header = "# identified by lpv-mpc identify\n" + "".join(f"# {line}\n" for line in fit_result.summary().splitlines())
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(header + yaml.safe_dump({"controller": {"ros__parameters": params}}, sort_keys=False))

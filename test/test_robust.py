@@ -199,3 +199,15 @@ def test_disturbance_estimate_resets_on_a_safe_command_and_skips_gaps():
     assert cmd.safe
     np.testing.assert_array_equal(core.disturbance, 0.0)
     assert not core.mpc.ws.dist.any()
+
+
+def test_identified_servo_and_delay_are_written_as_the_controllers_own(tmp_path):
+    """lpv-mpc identify's parameter file: the fitted delay as actuation_delay and the fitted servo as
+    servo_tau (no longer folded into the delay), read back as the controller's settings."""
+    from lpv_mpc_av.identify import Fit, write_params
+    vp = P.VehicleParams()
+    fit = Fit(vehicle=vp, servo_tau=0.043, delay=0.05, std_error=dict.fromkeys(
+        ("cornering_front", "cornering_rear", "inertia_z", "servo_tau"), 0.0), residual_rms={}, cost=0.0, samples=1)
+    path = write_params(fit, tmp_path / "v.yaml")
+    cfg = P.controller_config_from_params(P.load_ros_params(path, "controller"))
+    assert cfg.mpc.servo_tau == pytest.approx(0.043) and cfg.mpc.actuation_delay == pytest.approx(0.05)
