@@ -37,6 +37,10 @@ def add_config_arguments(p):
     p.add_argument("--discretisation", choices=DISCRETISATIONS, default=None,
                    help="prediction over one step: euler (the thesis's), rk4, zoh (exact); default: the "
                         "preset's (thesis: euler; default: config/controller.yaml)")
+    p.add_argument("--servo-tau", type=float, default=None,
+                   help="steering-servo time constant the controller's prediction assumes [s] (default 0: none; docs/robust.md)")
+    p.add_argument("--disturbance-gain", type=float, default=None,
+                   help="offset-free tracking: gain of the disturbance estimate in [0, 1] (default 0: off; docs/robust.md)")
     p.add_argument("--weights", default=None,
                    help="'thesis' (per-scenario thesis weights), a scenario name, or a YAML file "
                         "(controller node format, e.g. tune's weights.yaml)")
@@ -90,6 +94,9 @@ def build_config(args, controller: str):
         kw["actuation_delay"] = args.actuation_delay
     if getattr(args, "discretisation", None) is not None:
         kw["discretisation"] = args.discretisation
+    for name in ("servo_tau", "disturbance_gain"):
+        if getattr(args, name, None) is not None:
+            kw[name] = getattr(args, name)
     if kw:
         cfg = cfg.replace(mpc=dataclasses.replace(mpc, **kw))
     if args.weights is not None:
