@@ -51,15 +51,19 @@ demo: $(STAMP)
 # The whole suite on Kilted, then the ROS tests (marker `ros`, test/conftest.py) on Jazzy, less the
 # four long ones (marker `ros_long`) whose distribution-specific parts shorter tests cover.
 # LPV_MPC_TEST_DOMAIN_BASE=B keeps a suite on ROS domains B..B+39 (test/domains.py).
+# TEST_WORKERS pytest-xdist workers (default 2, the machine's cores; 0 = in one process): whole files
+# per worker (--dist loadfile), each worker on its own block of ROS domains (test/conftest.py).
+TEST_WORKERS ?= 2
+XDIST := $(if $(filter 0,$(TEST_WORKERS)),-p no:xdist,-n $(TEST_WORKERS) --dist loadfile)
 test: $(STAMP) $(JAZZY_STAMP)
-	$(BIN)/python -m pytest
-	FASTRTPS_DEFAULT_PROFILES_FILE=$(PROFILE) $(JAZZY_BIN)/python -m pytest -m "ros and not ros_long"
+	$(BIN)/python -m pytest $(XDIST)
+	FASTRTPS_DEFAULT_PROFILES_FILE=$(PROFILE) $(JAZZY_BIN)/python -m pytest $(XDIST) -m "ros and not ros_long"
 
 test-kilted: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest $(XDIST)
 
 test-jazzy: $(JAZZY_STAMP)
-	FASTRTPS_DEFAULT_PROFILES_FILE=$(PROFILE) $(JAZZY_BIN)/python -m pytest -m "ros and not ros_long"
+	FASTRTPS_DEFAULT_PROFILES_FILE=$(PROFILE) $(JAZZY_BIN)/python -m pytest $(XDIST) -m "ros and not ros_long"
 
 bench: $(STAMP)
 	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-43} $(BIN)/python bench/step_latency.py

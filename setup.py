@@ -76,7 +76,8 @@ setup(
         "ros-jazzy": ROS_JAZZY_WHEELS,
         "dask": ["dask[distributed]>=2024.1"],
         # colcon from PyPI: test/test_colcon.py builds the package the ROS way
-        "test": ["pytest>=8", "pytest-timeout>=2.3", "hypothesis>=6.100", "colcon-common-extensions>=0.3"],
+        "test": ["pytest>=8", "pytest-timeout>=2.3", "pytest-xdist>=3.5", "hypothesis>=6.100",
+                 "colcon-common-extensions>=0.3"],
     },
     zip_safe=True,
     maintainer="lpv_mpc_av maintainers",
