@@ -23,6 +23,15 @@ command). Options, for any plant:
   The CommonRoad models take the steering *velocity* as input: this servo is how our steering
   angle command drives them (their own steering-velocity limits apply on top, inside the
   library);
+- **parameter scaling** (``mass_scale``, ``inertia_scale``, ``cornering_scale``, and ``friction`` on
+  cr-std / cr-mb): the plant's own vehicle is changed, never the controller's model (robustness
+  tests, ``lpv-mpc tune --plants``). Bicycles: m, Iz, Cf and Cr of the vehicle are multiplied
+  (pacejka's D = friction m g l / L follows the mass, its B the stiffness). CommonRoad: a copy of
+  the set's parameters gets m, I_z, the tyres' p_ky1 (cornering stiffness per unit load) and p_dx1,
+  p_dy1 (friction) multiplied; their tyre forces scale with the axle load, so a heavier ST car keeps
+  its lateral acceleration per slip angle and only its load-to-inertia ratio changes. ST's tyres are
+  linear (mu C_S = -p_ky1: friction cancels) and the MB's masses are coupled: friction on linear /
+  cr-st and mass or inertia on cr-mb are refused by :class:`PlantConfig`;
 - **actuation delay** (``delay`` > 0): :class:`DelayedPlant`, a FIFO of time-stamped commands
   around the plant; a command given at t acts from t + delay on, whatever dt is (the step is
   split at the switching instants, in integer nanoseconds). Before the first delayed command is
@@ -31,6 +40,7 @@ command). Options, for any plant:
 from __future__ import annotations
 
 import collections
+import dataclasses
 import math
 
 import numpy as np
@@ -40,7 +50,7 @@ from lpv_mpc_av.params import COMMONROAD_MODELS, COMMONROAD_SETS, ParameterError
 from lpv_mpc_controller import model
 
 __all__ = ["make_plant", "BicyclePlant", "CommonRoadPlant", "DelayedPlant", "OdePlant", "PlantDomainError",
-           "commonroad_parameters", "equivalent_vehicle", "default_substeps"]
+           "commonroad_parameters", "equivalent_vehicle", "default_substeps", "scaled_vehicle"]
 
 NS_PER_S = 1_000_000_000
 # the ODE plants' ``substeps`` count per this much simulated time: a 0.05 s control period gets
@@ -180,15 +190,33 @@ class BicyclePlant(OdePlant):
         return list(x) + ([self.initial_steering] if self.steer_index is not None else [])
 
 
-def commonroad_parameters(vehicle_set: int):
-    """The CommonRoad library's parameter object of set 1, 2 or 3."""
+def commonroad_parameters(vehicle_set: int, cfg: PlantConfig | None = None):
+    """The CommonRoad library's parameter object of set 1, 2 or 3 (a fresh object), with the
+    scaling of ``cfg`` (mass, inertia, cornering stiffness, friction) applied."""
     try:
         from vehiclemodels.vehicle_parameters import setup_vehicle_parameters
     except ImportError as exc:  # pragma: no cover - a dependency of the package
         raise ParameterError(f"the CommonRoad plants need PyPI package commonroad-vehicle-models: {exc}") from None
     if vehicle_set not in COMMONROAD_SETS:
         raise ParameterError(f"vehicle_set {vehicle_set} is not one of {sorted(COMMONROAD_SETS)}")
-    return setup_vehicle_parameters(vehicle_id=int(vehicle_set))
+    p = setup_vehicle_parameters(vehicle_id=int(vehicle_set))
+    if cfg is not None:
+        p.m *= cfg.mass_scale
+        p.I_z *= cfg.inertia_scale
+        p.tire.p_ky1 *= cfg.cornering_scale
+        p.tire.p_dx1 *= cfg.friction
+        p.tire.p_dy1 *= cfg.friction
+    return p
+
+
+def scaled_vehicle(cfg: PlantConfig, vehicle: VehicleParams) -> VehicleParams:
+    """The bicycle plants' vehicle with ``cfg``'s mass, inertia and cornering-stiffness scaling."""
+    if not cfg.scaled:
+        return vehicle
+    return dataclasses.replace(vehicle, mass=vehicle.mass * cfg.mass_scale,
+                               inertia_z=vehicle.inertia_z * cfg.inertia_scale,
+                               cornering_front=vehicle.cornering_front * cfg.cornering_scale,
+                               cornering_rear=vehicle.cornering_rear * cfg.cornering_scale)
 
 
 def equivalent_vehicle(cfg: PlantConfig, vehicle: VehicleParams) -> VehicleParams:
@@ -198,10 +226,11 @@ def equivalent_vehicle(cfg: PlantConfig, vehicle: VehicleParams) -> VehicleParam
     CommonRoad: mass, yaw inertia, lf = a, lr = b of the set, and the cornering stiffness the ST
     model uses at zero acceleration, C_f = -p_ky1 m g lr / (lf + lr), C_r = -p_ky1 m g lf / (lf + lr)
     (ST: mu C_S = -p_ky1 per unit axle load), no rolling resistance (mu = 0: the CommonRoad models
-    take the longitudinal acceleration directly)."""
+    take the longitudinal acceleration directly). The plant's scaling (``mass_scale``, ...) is
+    included: these are the parameters of the plant as it is driven."""
     if cfg.model not in COMMONROAD_MODELS:
-        return vehicle
-    p = commonroad_parameters(cfg.vehicle_set)
+        return scaled_vehicle(cfg, vehicle)
+    p = commonroad_parameters(cfg.vehicle_set, cfg)
     wb = p.a + p.b
     ky = -p.tire.p_ky1
     return VehicleParams(mass=float(p.m), inertia_z=float(p.I_z), cornering_front=ky * p.m * 9.81 * p.b / wb,
@@ -219,7 +248,7 @@ class CommonRoadPlant(OdePlant):
     init_std / init_mb (wheel speeds, suspension at rest) and steering angle ``initial_steering``.
     """
 
-    def __init__(self, kind: str, vehicle_set: int, x0, **kw):
+    def __init__(self, kind: str, vehicle_set: int, x0, *, config: PlantConfig | None = None, **kw):
         if kind not in ("st", "std", "mb"):
             raise ValueError(f"CommonRoad model must be st, std or mb, got {kind!r}")
         if kw.get("servo_tau", 0.0) <= 0.0:
@@ -227,7 +256,7 @@ class CommonRoadPlant(OdePlant):
         self.kind = kind
         self.name = f"cr-{kind}"
         self.vehicle_set = int(vehicle_set)
-        self.p = commonroad_parameters(vehicle_set)
+        self.p = commonroad_parameters(vehicle_set, config)
         if kind == "st":
             from vehiclemodels.vehicle_dynamics_st import vehicle_dynamics_st as fn
             from vehiclemodels.init_st import init_st
@@ -324,6 +353,7 @@ def make_plant(cfg: PlantConfig | None, vehicle: VehicleParams, x0, *, substeps:
     is 0 for the bicycles (the CommonRoad models have their own defaults, :data:`DEFAULT_SUBSTEPS`)."""
     cfg = cfg or PlantConfig()
     n = default_substeps(cfg, substeps)
+    vehicle = scaled_vehicle(cfg, vehicle)
     servo = dict(servo_tau=cfg.servo_tau, servo_rate=cfg.servo_rate, initial_steering=cfg.initial_steering)
     if cfg.model == "linear" and not cfg.servo:
         plant = Plant(vehicle, x0, substeps=n, vx_min_domain=vx_min_domain)
@@ -332,6 +362,6 @@ def make_plant(cfg: PlantConfig | None, vehicle: VehicleParams, x0, *, substeps:
                              e=cfg.pacejka_e, b_front=cfg.pacejka_b_front, b_rear=cfg.pacejka_b_rear,
                              substeps=n, vx_min_domain=vx_min_domain, **servo)
     else:
-        plant = CommonRoadPlant(cfg.model[3:], cfg.vehicle_set, x0, substeps=n, vx_min_domain=vx_min_domain,
-                                **servo)
+        plant = CommonRoadPlant(cfg.model[3:], cfg.vehicle_set, x0, config=cfg, substeps=n,
+                                vx_min_domain=vx_min_domain, **servo)
     return DelayedPlant(plant, cfg.delay) if cfg.delay > 0 else plant

@@ -23,6 +23,13 @@ cannot be pickled) are usage errors and propagate.
 
 Rows are split into contiguous chunks of balanced size (``numpy.array_split``), by default one
 chunk per worker, so each worker receives a share differing by at most one row.
+
+An objective made of independent parts (a :class:`PartedObjective`, e.g. one closed loop per plant
+of an ensemble) is evaluated part by part: every evaluator turns the ``n`` rows of ``X`` into
+``n * n_parts`` tasks (row ``i``, part ``j``: task ``i * n_parts + j``), evaluates them as above
+(a failing part gets the penalty, its row the combination of its parts) and returns
+``combine(values of row i's parts)`` in the row order of ``X``: the same numbers in the same order
+for any evaluator and worker count, so the result stays bit-identical.
 """
 from __future__ import annotations
 
@@ -36,7 +43,7 @@ from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
-__all__ = ["Evaluator", "SerialEvaluator", "ProcessPoolEvaluator", "DaskEvaluator",
+__all__ = ["Evaluator", "SerialEvaluator", "ProcessPoolEvaluator", "DaskEvaluator", "PartedObjective",
            "DEFAULT_PENALTY", "MAX_ERRORS"]
 
 log = logging.getLogger(__name__)
@@ -54,6 +61,36 @@ def _eval_one(fun: Callable, x: np.ndarray) -> tuple[float, Optional[str]]:
     if not math.isfinite(value):
         return math.nan, f"non-finite objective value {value!r}"
     return value, None
+
+
+class PartedObjective:
+    """An objective that is a combination of ``n_parts`` independent evaluations.
+
+    Subclasses define ``n_parts``, ``evaluate_part(j, x) -> float`` and ``combine(values) -> float``
+    (``values``: the ``n_parts`` part values of one point, in part order). Called directly, it
+    evaluates its parts in turn; the evaluators of this module spread the parts as separate tasks.
+    """
+
+    n_parts: int = 1
+
+    def evaluate_part(self, j: int, x: np.ndarray) -> float:
+        raise NotImplementedError
+
+    def combine(self, values: np.ndarray) -> float:
+        raise NotImplementedError
+
+    def __call__(self, x) -> float:
+        return float(self.combine(np.array([self.evaluate_part(j, x) for j in range(self.n_parts)], dtype=float)))
+
+
+class _Part:
+    """Task function of a parted objective: row ``[x..., j]`` -> part ``j`` at ``x``."""
+
+    def __init__(self, objective: PartedObjective):
+        self.objective = objective
+
+    def __call__(self, row) -> float:
+        return self.objective.evaluate_part(int(row[-1]), np.asarray(row[:-1]))
 
 
 def _eval_chunk(fun: Callable, X: np.ndarray) -> list[tuple[float, Optional[str]]]:
@@ -87,6 +124,15 @@ class Evaluator:
     # -- public
     def __call__(self, fun: Callable, X) -> np.ndarray:
         X = np.atleast_2d(np.asarray(X, dtype=float))
+        if isinstance(fun, PartedObjective):
+            m = int(fun.n_parts)
+            n = X.shape[0]
+            tasks = np.column_stack([np.repeat(X, m, axis=0), np.tile(np.arange(m, dtype=float), n)])
+            values = self._evaluate(_Part(fun), tasks).reshape(n, m)
+            return np.array([fun.combine(v) for v in values], dtype=float)
+        return self._evaluate(fun, X)
+
+    def _evaluate(self, fun: Callable, X: np.ndarray) -> np.ndarray:
         n = X.shape[0]
         out = np.empty(n)
         if n == 0:

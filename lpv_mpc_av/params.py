@@ -512,7 +512,14 @@ PLANT_RANGES = {
     "substeps": (0, 10000, "RK4 substeps per 0.05 s (0 = the model's default; the compiled linear plant: per "
                            "integration step, as the plant node's substeps)"),
     "initial_steering": (-1.0, 1.0, "initial steering angle of a servo-driven plant [rad]"),
-    "friction": (0.01, 3.0, "pacejka: peak friction coefficient, D = friction * axle load"),
+    "friction": (0.01, 3.0, "tyre friction: pacejka: peak coefficient, D = friction * axle load; cr-std, cr-mb: "
+                            "multiplies the set's Pacejka friction coefficients p_dx1, p_dy1 (1 = the set's own); "
+                            "linear and cr-st (linear tyres) have none: must stay 1"),
+    "mass_scale": (0.1, 10.0, "multiplies the plant's mass (not its yaw inertia, tyres or geometry; the controller "
+                              "keeps its own model); not for cr-mb"),
+    "inertia_scale": (0.1, 10.0, "multiplies the plant's yaw moment of inertia Iz; not for cr-mb"),
+    "cornering_scale": (0.1, 10.0, "multiplies the plant's cornering stiffness, both axles (bicycles: Cf, Cr; "
+                                   "CommonRoad: the tyres' p_ky1)"),
     "pacejka_c": (0.1, 5.0, "pacejka: shape factor C"),
     "pacejka_e": (-10.0, 1.0, "pacejka: curvature factor E"),
     "pacejka_b_front": (0.0, 1000.0, "pacejka: stiffness factor B front [1/rad] (0 = cornering_front / (C D))"),
@@ -537,6 +544,9 @@ class PlantConfig:
     substeps: int = 0
     initial_steering: float = 0.0
     friction: float = 1.0
+    mass_scale: float = 1.0
+    inertia_scale: float = 1.0
+    cornering_scale: float = 1.0
     pacejka_c: float = 1.9
     pacejka_e: float = 0.97
     pacejka_b_front: float = 0.0
@@ -559,6 +569,12 @@ class PlantConfig:
                                  f"servo_tau > 0 (e.g. 0.05 s), got {self.servo_tau}")
         if self.servo_rate > 0.0 and self.servo_tau <= 0.0:
             raise ParameterError("servo_rate needs a servo: set servo_tau > 0 too")
+        if self.friction != 1.0 and self.model in ("linear", "cr-st"):
+            raise ParameterError(f"friction = {self.friction:g}: the {self.model} plant's tyres are linear (no friction "
+                                 f"limit); friction applies to pacejka, cr-std and cr-mb")
+        if self.model == "cr-mb" and (self.mass_scale != 1.0 or self.inertia_scale != 1.0):
+            raise ParameterError("mass_scale / inertia_scale are not available for cr-mb (its sprung and unsprung "
+                                 "masses and inertias are coupled parameters); use cr-st or cr-std")
 
     @property
     def servo(self) -> bool:
@@ -567,7 +583,12 @@ class PlantConfig:
     @property
     def is_default(self) -> bool:
         """The linear plant without servo or delay: the controller's own model (the fast RK4)."""
-        return self.model == "linear" and not self.servo and self.delay == 0.0
+        return self.model == "linear" and not self.servo and self.delay == 0.0 and not self.scaled
+
+    @property
+    def scaled(self) -> bool:
+        """Mass, inertia or cornering stiffness scaled away from the vehicle's own."""
+        return (self.mass_scale, self.inertia_scale, self.cornering_scale) != (1.0, 1.0, 1.0)
 
     def label(self) -> str:
         name = self.model
@@ -576,6 +597,11 @@ class PlantConfig:
         elif self.model == "pacejka":
             name += f" (friction {self.friction:g}, C {self.pacejka_c:g}, E {self.pacejka_e:g})"
         extra = []
+        if self.model in COMMONROAD_MODELS and self.friction != 1.0:
+            extra.append(f"friction x{self.friction:g}")
+        for key, what in (("mass_scale", "mass"), ("inertia_scale", "Iz"), ("cornering_scale", "cornering")):
+            if getattr(self, key) != 1.0:
+                extra.append(f"{what} x{getattr(self, key):g}")
         if self.servo:
             extra.append(f"servo {self.servo_tau:g} s" + (f", {self.servo_rate:g} rad/s" if self.servo_rate else ""))
         if self.delay:

@@ -18,6 +18,8 @@ neighbourhood and inertia of Mezura-Montes & Coello Coello and Pedersen):
   applies it every iteration. Taken literally the listing never lowers ``W`` from its start
   value 1.1 while the swarm stalls, so the swarm does not contract (an 8-D sphere stalls at
   ``f ~ 10``); this module follows MATLAB's behaviour;
+* ``initial_swarm`` (MATLAB's ``InitialSwarmMatrix``): k <= SwarmSize given points replace the
+  first k initial positions (after the random draws, so the random stream is the same);
 * ``minN = max(2, floor(SwarmSize * MinNeighborsFraction))`` (at most ``SwarmSize - 1``),
   ``W`` starts at ``max(InertiaRange)``, ``c`` at 0;
 * stops after ``max_iterations`` iterations beyond generation 0 (``'max_iterations'``), when
@@ -60,6 +62,7 @@ _DEFAULTS = dict(
     max_stall_iterations=20,
     function_tolerance=1e-6,
     objective_limit=None,
+    initial_swarm=None,
 )
 
 
@@ -110,6 +113,9 @@ class ParticleSwarm:
         Stall stopping rule (see module docstring).
     objective_limit:
         Stop as soon as the best value is ``<=`` this (``None``: no limit).
+    initial_swarm:
+        ``(k, dim)`` points inside the bounds, ``k <= swarm_size``: the first ``k`` initial
+        positions (``None``: all random).
 
     Usage::
 
@@ -125,7 +131,8 @@ class ParticleSwarm:
                  social_adjustment_weight: float = 1.49,
                  inertia_range: Sequence[float] = (0.1, 1.1),
                  min_neighbors_fraction: float = 0.25, max_stall_iterations: int = 20,
-                 function_tolerance: float = 1e-6, objective_limit: Optional[float] = None):
+                 function_tolerance: float = 1e-6, objective_limit: Optional[float] = None,
+                 initial_swarm=None):
         self.lb, self.ub = _check_bounds(lb, ub)
         self.swarm_size = _check_int("swarm_size", swarm_size, 2)
         self.max_iterations = _check_int("max_iterations", max_iterations, 0)
@@ -156,6 +163,15 @@ class ParticleSwarm:
         # Initial swarm, drawn in a fixed order: positions, then velocities.
         self.x = self.lb + span * self.rng.random((n, d))
         self.v = -span + 2.0 * span * self.rng.random((n, d))
+        self.initial_swarm = None
+        if initial_swarm is not None and len(initial_swarm):
+            init = np.array(initial_swarm, dtype=float)
+            if init.ndim != 2 or init.shape[1] != d or init.shape[0] > n:
+                raise ValueError(f"initial_swarm must be (k, {d}) with k <= swarm_size, got shape {init.shape}")
+            if not np.all(np.isfinite(init)) or np.any(init < self.lb) or np.any(init > self.ub):
+                raise ValueError("initial_swarm points must be finite and inside the bounds")
+            self.x[: init.shape[0]] = init
+            self.initial_swarm = init
         self.p = self.x.copy()                  # personal best positions
         self.pf = np.full(n, np.inf)            # personal best values
         self.f = np.full(n, np.inf)             # values of the last evaluated generation
@@ -185,6 +201,7 @@ class ParticleSwarm:
             max_stall_iterations=self.max_stall_iterations,
             function_tolerance=self.function_tolerance,
             objective_limit=None if self.objective_limit is None else _jf(self.objective_limit),
+            **({} if self.initial_swarm is None else {"initial_swarm": self.initial_swarm.tolist()}),
         )
 
     @property

@@ -12,9 +12,19 @@ Runs that cannot be scored get a finite penalty instead (documented here and in 
 
 ``--generations 30`` with ``--swarm 50`` is the thesis setting: 30 generations of 50 evaluations
 (the initial swarm is generation 1), 1,500 closed-loop runs.
+
+Robust tuning (``--plants SPEC``, :mod:`lpv_mpc_av.ensemble`; also several ``--scenario a,b``):
+every particle is scored on every (scenario, plant) pair, each pair a separate closed loop with
+the cost above (penalties included) and a separate task for the process pool or Dask
+(:class:`RobustFitness`, a :class:`~lpv_mpc_av.parallel.PartedObjective`). Per scenario the
+member costs c_1..c_M combine to ``mean(c) + kappa * tail(c)``, ``tail`` the mean of the worst
+``ceil(tail_fraction * M)`` costs (default ``tail_fraction`` 0: the worst one, the max; 1: the
+mean), ``kappa`` default 1; the fitness is the sum over the scenarios. The controller keeps its
+own model: the plants are what it does not know.
 """
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 import os
@@ -22,14 +32,18 @@ import pathlib
 import sys
 import time
 
+import numpy as np
 import yaml
 
+from lpv_mpc_av.parallel import PartedObjective
 from lpv_mpc_av.params import (CONTROLLERS, Q_NAMES, R_NAMES, ControllerConfig, ParameterError, PlantConfig,
                                VehicleParams, Weights, THESIS_WEIGHTS)
 
 LOWER = [0.0] * 8
 UPPER = [50.0, 10.0, 10.0, 10.0, 100.0, 100.0, 1.0, 10.0]  # SPEC.md (thesis Table 4.2)
 NAMES = [f"q_{n}" for n in Q_NAMES] + [f"r_{n}" for n in R_NAMES]
+DEFAULT_KAPPA = 1.0
+DEFAULT_TAIL_FRACTION = 0.0
 DIVERGED_PENALTY = 1e6
 QP_FAILURE_PENALTY = 1e3
 INVALID_PENALTY = 1e7
@@ -72,6 +86,59 @@ class ClosedLoopFitness:
         return self.evaluate(x, all_metrics=False)["fitness"]
 
 
+def robust_cost(costs, kappa: float = DEFAULT_KAPPA, tail_fraction: float = DEFAULT_TAIL_FRACTION) -> float:
+    """mean(costs) + kappa * (mean of the worst ceil(tail_fraction * M) costs, at least one)."""
+    c = np.sort(np.asarray(costs, dtype=float))[::-1]
+    k = max(1, math.ceil(tail_fraction * c.size - 1e-12))
+    return float(np.mean(c) + kappa * np.mean(c[:k]))
+
+
+@dataclasses.dataclass(frozen=True)
+class RobustFitness(PartedObjective):
+    """Picklable robust objective: the cost of every (scenario, plant) pair, part ``j`` =
+    scenario ``j // M``, plant ``j % M``; per scenario :func:`robust_cost`, summed over scenarios."""
+    scenarios: tuple
+    base: ControllerConfig
+    plants: tuple                                # PlantConfig per ensemble member
+    duration: float | None = None
+    speed: float | None = None
+    kappa: float = DEFAULT_KAPPA
+    tail_fraction: float = DEFAULT_TAIL_FRACTION
+
+    def __post_init__(self):
+        if not self.scenarios or not self.plants:
+            raise ParameterError("a robust objective needs at least one scenario and one plant")
+        if not (math.isfinite(self.kappa) and self.kappa >= 0):
+            raise ParameterError(f"--kappa must be a finite number >= 0, got {self.kappa}")
+        if not (0.0 <= self.tail_fraction <= 1.0):
+            raise ParameterError(f"--tail-fraction must be in [0, 1], got {self.tail_fraction}")
+
+    @property
+    def n_parts(self) -> int:
+        return len(self.scenarios) * len(self.plants)
+
+    def member(self, j: int) -> ClosedLoopFitness:
+        s, p = self.scenarios[j // len(self.plants)], self.plants[j % len(self.plants)]
+        return ClosedLoopFitness(s, self.base, duration=self.duration, speed=self.speed,
+                                 plant=None if p.is_default else p)
+
+    def evaluate_part(self, j: int, x) -> float:
+        return self.member(j)(x)
+
+    def combine(self, values) -> float:
+        v = np.asarray(values, dtype=float).reshape(len(self.scenarios), len(self.plants))
+        return float(sum(robust_cost(row, self.kappa, self.tail_fraction) for row in v))
+
+    def evaluate(self, x, all_metrics: bool = True) -> dict:
+        """The fitness and, per (scenario, plant), that closed loop's evaluation."""
+        parts = []
+        for j in range(self.n_parts):
+            r = self.member(j).evaluate(x, all_metrics=all_metrics)
+            r.update(scenario=self.scenarios[j // len(self.plants)], plant=self.plants[j % len(self.plants)].label())
+            parts.append(r)
+        return {"fitness": self.combine([r["fitness"] for r in parts]), "parts": parts}
+
+
 def weights_yaml(weights: Weights, comment: str = "") -> str:
     """Weights in the controller node's parameter format (loadable by the node and --weights)."""
     doc = {"controller": {"ros__parameters": {"q_diag": [float(v) for v in weights.q],
@@ -85,6 +152,19 @@ def configure_parser(p):
     add_config_arguments(p)
     add_plant_arguments(p)
     p.add_argument("--controller", choices=CONTROLLERS, default="lpv")
+    p.add_argument("--plants", metavar="SPEC", default=None,
+                   help="robust tuning on a plant ensemble: a YAML file or groups such as "
+                        "'linear;cr-st:1,2;linear:mass=0.8..1.2,servo_tau=0..0.1;samples=4;seed=1' (docs/tuning.md); "
+                        "replaces --plant/--plant-params")
+    p.add_argument("--kappa", type=float, default=DEFAULT_KAPPA,
+                   help=f"robust fitness: weight of the worst-case term, mean + kappa * worst (default {DEFAULT_KAPPA:g})")
+    p.add_argument("--tail-fraction", type=float, default=DEFAULT_TAIL_FRACTION,
+                   help="robust fitness: the worst-case term is the mean of the worst ceil(F * members) costs "
+                        "(default 0: the max; 1: the mean)")
+    p.add_argument("--initial", metavar="WEIGHTS", action="append", default=[],
+                   help="put a particle of the initial swarm at these weights (repeatable): 'preset' (the preset's "
+                        "weights, config/controller.yaml's for --preset default), or as --weights; MATLAB's "
+                        "InitialSwarmMatrix")
     p.add_argument("--swarm", type=int, default=50, help="swarm size (thesis: 50)")
     p.add_argument("--generations", type=int, default=30, help="generations incl. the initial swarm (thesis: 30)")
     p.add_argument("--seed", type=int, default=0)
@@ -116,24 +196,42 @@ def tune(args, progress=True):
     base = objective.base
     if args.generations < 1 or args.swarm < 2:
         raise ParameterError("--generations must be >= 1 and --swarm >= 2")
-    out = pathlib.Path(args.resume or args.out or f"out/tune/{pathlib.Path(args.scenario).stem}-{args.controller}")
+    robust = isinstance(objective, RobustFitness)
+    stem = "+".join(pathlib.Path(s).stem for s in scenarios_of(args)) + ("-robust" if args.plants else "")
+    out = pathlib.Path(args.resume or args.out or f"out/tune/{stem}-{args.controller}")
     problem = {"scenario": args.scenario, "controller": args.controller, "preset": preset,
                "mpc": dataclasses.asdict(base.mpc), "duration": args.duration,
                "fitness": "thesis: sum of trapezoidal integrals of |state error|"}
-    if not plant.is_default or objective.plant_vehicle is not None:  # absent by default: old checkpoints resume
+    if robust:  # absent otherwise: old checkpoints resume
+        problem["plants"] = [dataclasses.asdict(p) for p in objective.plants]
+        problem["plants_spec"] = args.plants
+        problem["robust"] = {"kappa": objective.kappa, "tail_fraction": objective.tail_fraction,
+                             "combine": "per scenario mean + kappa * tail mean over plants, summed"}
+        problem["weights_base"] = {"q_diag": list(base.weights.q), "r_diag": list(base.weights.r)}
+        problem["vehicle"] = dataclasses.asdict(base.vehicle)
+    elif not plant.is_default or objective.plant_vehicle is not None:
         problem["plant"] = dataclasses.asdict(plant)
         problem["vehicle_from_plant"] = objective.plant_vehicle is not None
+    initial = initial_swarm(args, base)
+    options = {"initial_swarm": initial} if initial else {}
     t0 = time.perf_counter()
     with make_evaluator(args.workers, args.dask) as ev:
         result = run_pso(objective, LOWER, UPPER, swarm_size=args.swarm, max_iterations=args.generations - 1,
                          seed=args.seed, evaluator=ev, out_dir=out, resume=args.resume is not None,
-                         overwrite=args.overwrite, names=NAMES, progress=progress, problem=problem)
+                         overwrite=args.overwrite, names=NAMES, progress=progress, problem=problem, **options)
     best = Weights.from_vector(result.x)
     check = objective.evaluate(result.x)
     comment = (f"PSO-tuned weights: {args.scenario}, {args.controller} ({preset} preset, Np={base.mpc.horizon}, "
-               f"Nc={base.mpc.control_horizon}, Ts={base.mpc.ts}), plant {plant.label()}\n"
+               f"Nc={base.mpc.control_horizon}, Ts={base.mpc.ts}), "
+               f"{'plants: below' if robust else 'plant ' + plant.label()}\n"
                f"swarm {args.swarm}, {args.generations} generations, seed {args.seed}: fitness {result.f:.6g}, "
                f"{result.n_evals} evaluations in {result.elapsed_s:.1f} s")
+    if robust:
+        comment += (f"\nrobust: {len(objective.plants)} plants (--plants {args.plants}), per scenario mean + "
+                    f"{objective.kappa:g} x worst{'' if not objective.tail_fraction else f' {objective.tail_fraction:g} tail'}")
+        (out / "plants.yaml").write_text(yaml.safe_dump(
+            {"spec": args.plants, "members": [{"label": p.label(), **dataclasses.asdict(p)} for p in objective.plants]},
+            sort_keys=False))
     (out / "weights.yaml").write_text(weights_yaml(best, comment))
     return result, best, check, out, time.perf_counter() - t0
 
@@ -146,21 +244,77 @@ def run(args) -> int:
         print(f"lpv-mpc tune: error: {exc}", file=sys.stderr)
         return 2
     m = check.get("metrics") or {}
+    objective = objective_of(args)[0]
     print(f"best fitness {result.f:.6g} after {result.n_evals} evaluations ({result.stop_reason}), {wall:.1f} s")
     print(f"Q = diag({', '.join(f'{v:.6g}' for v in best.q)}), R = diag({', '.join(f'{v:.6g}' for v in best.r)})")
     if m:
         print(f"cross-track RMS {m['cross_track_rms_m']:.4f} m, max {m['cross_track_max_m']:.4f} m")
-    thesis = THESIS_WEIGHTS.get(args.scenario)
-    if thesis is not None:
-        ref = objective_of(args)[0].evaluate(thesis.vector())
+    if isinstance(objective, RobustFitness):
+        ref = objective.evaluate(objective.base.weights.vector())
+        print("| scenario | plant | fitness, tuned | cross-track max [m], tuned | fitness, preset weights | "
+              "cross-track max [m], preset weights |")
+        print("|---|---|---:|---:|---:|---:|")
+        for a, b in zip(check["parts"], ref["parts"]):
+            print(f"| {a['scenario']} | {a['plant']} | {a['fitness']:.4g} | {_ct(a)} | {b['fitness']:.4g} | {_ct(b)} |")
+        print(f"preset weights on the same fitness: {ref['fitness']:.6g}")
+    elif THESIS_WEIGHTS.get(args.scenario) is not None:
+        thesis = THESIS_WEIGHTS[args.scenario]
+        ref = objective.evaluate(thesis.vector())
         print(f"thesis weights on the same fitness: {ref['fitness']:.6g}")
     print(f"wrote {out / 'weights.yaml'}, {out / 'history.csv'}, {out / 'convergence.png'}, {out / 'state.json'}")
     return 0
 
 
+def initial_swarm(args, base: ControllerConfig) -> list:
+    """The --initial weight vectors (inside the PSO bounds), as lists."""
+    from lpv_mpc_av.params import load_weights
+    rows = []
+    for spec in getattr(args, "initial", None) or []:
+        w = base.weights if spec == "preset" else load_weights(spec, scenarios_of(args)[0])
+        v = w.vector()
+        bad = [n for n, x, lo, hi in zip(NAMES, v, LOWER, UPPER) if not lo <= x <= hi]
+        if bad:
+            raise ParameterError(f"--initial {spec}: {', '.join(bad)} outside the PSO bounds {LOWER}..{UPPER}")
+        rows.append([float(x) for x in v])
+    if len(rows) > args.swarm:
+        raise ParameterError(f"--initial: {len(rows)} points but --swarm {args.swarm}")
+    return rows
+
+
+def _ct(part: dict) -> str:
+    m = part.get("metrics") or {}
+    v = m.get("cross_track_max_m")
+    return "-" if v is None else f"{v:.3f}" + (" (aborted)" if part.get("reason") else "")
+
+
+def scenarios_of(args) -> list:
+    sc = [s.strip() for s in str(args.scenario).split(",")]
+    if not all(sc) or len(set(sc)) != len(sc):
+        raise ParameterError(f"--scenario {args.scenario!r}: a scenario or a comma-separated list of distinct ones")
+    return sc
+
+
 def objective_of(args):
-    """(ClosedLoopFitness, preset, PlantConfig) of tune's command-line options."""
-    from lpv_mpc_av.sim_cli import build_config, build_plant
+    """(ClosedLoopFitness or RobustFitness, preset, PlantConfig) of tune's command-line options."""
+    from lpv_mpc_av.sim_cli import THESIS_SCENARIOS, build_config, build_plant
+    scenarios = scenarios_of(args)
+    plants_spec = getattr(args, "plants", None)
+    if len(scenarios) > 1 or plants_spec:
+        from lpv_mpc_av.ensemble import parse_ensemble
+        if plants_spec and (args.plant or args.plant_params or args.vehicle_from_plant):
+            raise ParameterError("--plants replaces --plant, --plant-params and --vehicle-from-plant "
+                                 "(the controller keeps its own model)")
+        one = argparse.Namespace(**vars(args))
+        one.scenario = scenarios[0]
+        if one.preset == "auto":
+            one.preset = "thesis" if all(s in THESIS_SCENARIOS for s in scenarios) else "default"
+        base, preset = build_config(one, args.controller)
+        plant, base, _ = build_plant(one, base)
+        plants = parse_ensemble(plants_spec).members if plants_spec else (plant,)
+        objective = RobustFitness(tuple(scenarios), base, plants, duration=args.duration, speed=args.speed,
+                                  kappa=getattr(args, "kappa", DEFAULT_KAPPA),
+                                  tail_fraction=getattr(args, "tail_fraction", DEFAULT_TAIL_FRACTION))
+        return objective, preset, plant
     base, preset = build_config(args, args.controller)
     plant, base, plant_vehicle = build_plant(args, base)
     objective = ClosedLoopFitness(args.scenario, base, duration=args.duration, speed=args.speed,
