@@ -16,7 +16,8 @@ string of groups separated by ``;``::
 
 A group without ranges gives one member per set (one if no set is named); a group with ranges
 gives ``samples`` members per set, drawn by Latin hypercube sampling (each range cut into
-``samples`` equal strata, one point per stratum, strata paired at random) from
+``samples`` equal strata, one point per stratum, strata paired at random; the ranges in the order
+of their PlantConfig names, whatever the order written) from
 ``numpy.random.Generator(PCG64([seed, group index]))`` and rounded to 4 decimals: the same SPEC
 gives the same members on every run (and they are listed in the run's fingerprint).
 
@@ -273,7 +274,7 @@ def parse_ensemble(spec: str) -> Ensemble:
     members = []
     for gi, g in enumerate(groups):
         fixed = {k: v for k, v in g["values"].items() if not isinstance(v, tuple)}
-        ranges = {k: v for k, v in g["values"].items() if isinstance(v, tuple)}
+        ranges = {k: g["values"][k] for k in sorted(g["values"]) if isinstance(g["values"][k], tuple)}
         n = g["samples"] or samples
         if ranges:
             u = latin_hypercube(n, len(ranges), np.random.Generator(np.random.PCG64([seed, gi])))
