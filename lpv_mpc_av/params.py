@@ -432,15 +432,27 @@ def weights_from_params(params: dict, where: str = "weights") -> Weights:
     return Weights(q=params["q_diag"], r=params["r_diag"])
 
 
+def shipped_weights() -> list[str]:
+    """Names of the weight files shipped in config/weights/ (``robust``, ``pso_u_shape_lpv``, ...)."""
+    names = set()
+    for d in config_dirs():
+        names.update(f.stem for f in (d / "weights").glob("*.yaml"))
+    return sorted(names)
+
+
 def load_weights(spec: str, scenario: str | None = None) -> Weights:
-    """``thesis`` (per-scenario thesis weights), a scenario name, or a controller YAML file."""
+    """``thesis`` (per-scenario thesis weights), a scenario name, a controller YAML file, or the
+    name of a file shipped in config/weights/ (``robust``: config/weights/robust.yaml)."""
     if spec in ("thesis", None):
         return THESIS_WEIGHTS.get(scenario or "ramp", THESIS_WEIGHTS["u_shape"])
     if spec in THESIS_WEIGHTS:
         return THESIS_WEIGHTS[spec]
     p = pathlib.Path(spec)
+    if not p.exists() and "/" not in spec and not spec.endswith((".yaml", ".yml")) and spec in shipped_weights():
+        p = config_path(f"weights/{spec}.yaml")
     if not p.exists():
-        raise ParameterError(f"weights {spec!r}: not 'thesis', a scenario name, or an existing YAML file")
+        raise ParameterError(f"weights {spec!r}: not 'thesis', a scenario name, an existing YAML file or a shipped "
+                             f"weights name ({', '.join(shipped_weights())})")
     data = _read_yaml(p, "weights file") or {}
     named = isinstance(data, dict) and any(ros_params_key_matches(k, "controller") for k in data)
     params = load_ros_params(p, "controller" if named else None)

@@ -35,8 +35,9 @@ def add_config_arguments(p):
     p.add_argument("--actuation-delay", type=float, default=None,
                    help="actuation delay the controller compensates [s] (default: the preset's, 0)")
     p.add_argument("--weights", default=None,
-                   help="'thesis' (per-scenario thesis weights), a scenario name, or a YAML file "
-                        "(controller node format, e.g. tune's weights.yaml)")
+                   help="'thesis' (per-scenario thesis weights), a scenario name, a YAML file "
+                        "(controller node format, e.g. tune's weights.yaml) or a file shipped in config/weights/ "
+                        "by name ('robust': the robust-PSO weights, docs/tuning.md)")
 
 
 def add_plant_arguments(p):
