@@ -293,3 +293,16 @@ def test_initial_preset_weights_are_a_particle(tmp_path):
     obj = objective_of(args_for(tmp_path))[0]
     # generation 0 only: the best is never worse than the preset's weights, which were evaluated
     assert res.f <= obj(obj.base.weights.vector())
+
+
+def test_shipped_robust_weights_load_by_name():
+    from lpv_mpc_av.params import config_path, shipped_weights
+    assert "robust" in shipped_weights()
+    path = config_path("weights/robust.yaml")
+    w = load_weights("robust")
+    assert w == load_weights(str(path))
+    assert np.all(w.vector() >= LOWER) and np.all(w.vector() <= UPPER)  # a PSO result: inside its bounds
+    text = path.read_text()
+    assert "--plants" in text and "robust" in text  # the file says how it was made
+    with pytest.raises(ParameterError, match="shipped weights name"):
+        load_weights("no_such_weights")
