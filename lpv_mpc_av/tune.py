@@ -210,7 +210,7 @@ def tune(args, progress=True):
         problem["weights_base"] = {"q_diag": list(base.weights.q), "r_diag": list(base.weights.r)}
         problem["vehicle"] = dataclasses.asdict(base.vehicle)
     elif not plant.is_default or objective.plant_vehicle is not None:
-        problem["plant"] = dataclasses.asdict(plant)
+        problem["plant"] = plant_fingerprint(plant)
         problem["vehicle_from_plant"] = objective.plant_vehicle is not None
     initial = initial_swarm(args, base)
     options = {"initial_swarm": initial} if initial else {}
@@ -285,6 +285,16 @@ def _ct(part: dict) -> str:
     m = part.get("metrics") or {}
     v = m.get("cross_track_max_m")
     return "-" if v is None else f"{v:.3f}" + (" (aborted)" if part.get("reason") else "")
+
+
+def plant_fingerprint(plant: PlantConfig) -> dict:
+    """The plant's fields, without the scaling fields at their defaults (checkpoints written before
+    those fields existed still resume)."""
+    d = dataclasses.asdict(plant)
+    for key in ("mass_scale", "inertia_scale", "cornering_scale"):
+        if d[key] == 1.0:
+            del d[key]
+    return d
 
 
 def scenarios_of(args) -> list:
