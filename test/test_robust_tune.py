@@ -306,3 +306,21 @@ def test_shipped_robust_weights_load_by_name():
     assert "--plants" in text and "robust" in text  # the file says how it was made
     with pytest.raises(ParameterError, match="shipped weights name"):
         load_weights("no_such_weights")
+
+
+def test_scaling_from_a_plant_parameter_file(tmp_path):
+    f = tmp_path / "p.yaml"
+    f.write_text("plant:\n  ros__parameters:\n    cornering_scale: 0.8\n    mass_scale: 1.1\n    servo_tau: 0.05\n")
+    cfg = plant_config("cr-std", str(f))
+    assert (cfg.cornering_scale, cfg.mass_scale, cfg.servo_tau) == (0.8, 1.1, 0.05) and cfg.vehicle_set == 2
+    g = tmp_path / "friction.yaml"
+    g.write_text("friction: 0.7\n")
+    with pytest.raises(ParameterError, match="tyres are linear"):
+        plant_config("cr-st", str(g))
+    assert rc_sim(tmp_path, "--plant", "linear", "--plant-params", str(tmp_path / "p.yaml")) == 0
+    m = json.loads((tmp_path / "sim" / "metrics.json").read_text())
+    assert m["plant_config"]["cornering_scale"] == 0.8 and "cornering x0.8" in m["plant"]
+
+
+def rc_sim(tmp_path, *extra):
+    return cli.main(["sim", "--scenario", "parabola", "--duration", "1", "--out", str(tmp_path / "sim"), *extra])
