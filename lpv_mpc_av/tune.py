@@ -197,7 +197,8 @@ def tune(args, progress=True):
     if args.generations < 1 or args.swarm < 2:
         raise ParameterError("--generations must be >= 1 and --swarm >= 2")
     robust = isinstance(objective, RobustFitness)
-    stem = "+".join(pathlib.Path(s).stem for s in scenarios_of(args)) + ("-robust" if getattr(args, "plants", None) else "")
+    stem = "+".join(pathlib.Path(s).stem for s in scenarios_of(args))
+    stem += "-robust" if getattr(args, "plants", None) else ""
     out = pathlib.Path(args.resume or args.out or f"out/tune/{stem}-{args.controller}")
     problem = {"scenario": args.scenario, "controller": args.controller, "preset": preset,
                "mpc": dataclasses.asdict(base.mpc), "duration": args.duration,
