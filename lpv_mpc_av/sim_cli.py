@@ -42,8 +42,9 @@ def add_config_arguments(p):
     p.add_argument("--disturbance-gain", type=float, default=None,
                    help="offset-free tracking: gain of the disturbance estimate in [0, 1] (default 0: off; docs/robust.md)")
     p.add_argument("--weights", default=None,
-                   help="'thesis' (per-scenario thesis weights), a scenario name, or a YAML file "
-                        "(controller node format, e.g. tune's weights.yaml)")
+                   help="'thesis' (per-scenario thesis weights), a scenario name, a YAML file "
+                        "(controller node format, e.g. tune's weights.yaml) or a file shipped in config/weights/ "
+                        "by name ('robust': the robust-PSO weights, docs/tuning.md)")
 
 
 def add_plant_arguments(p):

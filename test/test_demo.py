@@ -22,7 +22,7 @@ def test_demo_runs_twice_into_its_directory_and_refuses_a_foreign_one(tmp_path, 
     capsys.readouterr()
     # a second run replaces the first instead of failing on the old bags; 90 s: past the linear
     # MPC's divergence, which the demo reports and survives
-    assert cli.main(["demo", "--out", str(out), "--duration", "90", "--domain-id", "204"]) == 0
+    assert cli.main(["demo", "--out", str(out), "--duration", "90", "--domain-id", str(domains.domain(25))]) == 0
     printed = capsys.readouterr().out
     assert not (out / "lpv" / "stale.txt").exists() and report.read_text().count("LPV-MPC") >= 1
     lpv = json.loads((out / "lpv" / "summary.json").read_text())
