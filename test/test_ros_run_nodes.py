@@ -313,22 +313,25 @@ def test_two_vehicles_in_two_namespaces_on_one_domain(tmp_path):
 
 
 def test_a_diverging_run_exits_3_and_lpv_mpc_run_reports_it(tmp_path):
-    """The thesis's printed LPV form diverges on the ramp at 14 s (README): the plant ends the
-    run with exit 3 and says why; lpv-mpc run reports the failed run and exits 3."""
+    """The thesis's printed LPV form diverges on the ramp (README's results): the plant ends the
+    run with exit 3 and says why, at the moment and in the words of the offline loop; lpv-mpc run
+    reports the failed run and exits 3."""
     out = tmp_path / "run"
     dom = domain(5)
     r = subprocess.run([sys.executable, "-m", "lpv_mpc_av.cli", "run", "--scenario", "ramp", "--controller",
                         "lpv-thesis", "--preset", "thesis", "--duration", "30", "--out", str(out),
                         "--domain-id", str(dom)], capture_output=True, text=True, timeout=600,
                        env=procs.ros_env(dom))
+    offline = simulate(make_reference("ramp"), P.thesis_preset("ramp", "lpv-thesis"), duration=30.0)
+    assert offline.aborted.startswith("diverged: more than 100.0 m from the reference at t = ")
+    t_fail = float(offline.aborted.rsplit("t = ", 1)[1].split(" s")[0])
     assert r.returncode == 3, r.stdout + r.stderr
     assert "ramp / lpv-thesis / lockstep: FAILED (the run failed)" in r.stdout
-    assert "the run failed: diverged: more than 100.0 m from the reference at t = 14.05 s" in r.stdout
+    assert f"the run failed: {offline.aborted}" in r.stdout
     summary = json.loads((out / "summary.json").read_text())
     assert summary["outcome"] == "failed" and summary["ok"] is False
     assert summary["exit_codes"]["plant"] == 3 and summary["exit_codes"]["controller"] == 0
-    assert summary["achieved_duration_s"] == pytest.approx(14.05) and summary["duration_s"] == 30.0
-    offline = simulate(make_reference("ramp"), P.thesis_preset("ramp", "lpv-thesis"), duration=30.0)
+    assert summary["achieved_duration_s"] == pytest.approx(t_fail) and summary["duration_s"] == 30.0
     assert summary["failure"] == offline.aborted  # the same words as the offline loop
     plant_log = (out / "logs" / "plant.log").read_text()
     assert "run FAILED" in plant_log and "diverged" in plant_log and "(exit 3)" in plant_log

@@ -138,7 +138,9 @@ def main(argv=None) -> int:
     while (any(pub.get_subscription_count() == 0 for pub in volatile)
            and time.monotonic() < t_wait):
         time.sleep(0.02)
-    time.sleep(0.1)
+    # matched here is matched on the writer's side; a volatile reader that matches the writer
+    # later never gets what was published before: give discovery a moment (not a guarantee)
+    time.sleep(0.5)
 
     print(json.dumps({"started": True}), flush=True)
     wall0 = time.monotonic()
