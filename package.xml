@@ -41,6 +41,7 @@
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>
+  <test_depend>python3-pytest-xdist</test_depend>
   <test_depend>python3-colcon-common-extensions</test_depend>
   <!-- ss, for the tests that check every DDS socket is on loopback -->
   <test_depend>iproute2</test_depend>
