@@ -33,6 +33,7 @@ PYPI_KEY = {
     "mcap-ros2-support": "mcap-ros2-support",
     "pytest": "python3-pytest",
     "pytest-timeout": "python3-pytest-timeout",
+    "pytest-xdist": "python3-pytest-xdist",
     "hypothesis": "python3-hypothesis",
     "colcon-common-extensions": "python3-colcon-common-extensions",
 }
