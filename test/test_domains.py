@@ -39,7 +39,9 @@ def test_default_base_avoids_busy_blocks():
 def test_caller_sets_the_base(tmp_path):
     """A child pytest session with LPV_MPC_TEST_DOMAIN_BASE: its header names the block, and
     this very test file sees the base in the child."""
-    env = dict(os.environ, LPV_MPC_TEST_DOMAIN_BASE="150")
+    # a session of its own, not an xdist worker (this test may run in one: its variables are inherited)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PYTEST_XDIST")}
+    env["LPV_MPC_TEST_DOMAIN_BASE"] = "150"
     r = subprocess.run([sys.executable, "-m", "pytest", "-p", "no:cacheprovider", f"--rootdir={ROOT}",
                         os.path.join(ROOT, "test", "test_domains.py::test_session_uses_the_block")],
                        cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
