@@ -18,13 +18,13 @@ from lpv_mpc_av.bag.synthetic import command_values, odom_values
 from lpv_mpc_av.bag.tools import validate_bag
 from lpv_mpc_av.msg_math import wire_yaw
 
-from test_bag_support import ROOT, last_json_with, start, udp_socket_lines, wait_for_text
+from test_bag_support import ROOT, last_json_with, start, udp_only_profile, udp_socket_lines, wait_for_text
 
 RATE = 200.0
 
 
-def _recorder(out, log_dir, *extra, name="recorder"):
-    p = start(name, "lpv_mpc_av.bag.recorder_node", "--output", out, *extra, log_dir=log_dir)
+def _recorder(out, log_dir, *extra, name="recorder", profile=None):
+    p = start(name, "lpv_mpc_av.bag.recorder_node", "--output", out, *extra, log_dir=log_dir, profile=profile)
     assert wait_for_text(p, "recording to", 20), p.log_text()
     return p
 
@@ -120,7 +120,8 @@ def test_sigterm_closes_bag_with_metadata_v8_all_topics(tmp_path):
 
 def test_sigkill_keeps_completed_chunks_and_repair_restores(tmp_path):
     bag = tmp_path / "killed"
-    rec = _recorder(bag, tmp_path, "--flush-interval", "0.25")
+    # UDP only: the killed recorder leaves no shared-memory segments for the tests after it
+    rec = _recorder(bag, tmp_path, "--flush-interval", "0.25", profile=udp_only_profile(tmp_path))
     pub = _publisher(tmp_path, "--rate", RATE, "--sim-duration", 8, "--speed", 1, "--no-full-path",
                      "--slow-every", 0)
     try:
@@ -161,8 +162,9 @@ def test_topics_parameter_selects_what_is_recorded(tmp_path):
     rec = _recorder(bag, tmp_path, "--topics", "/vehicle/state", "/reference/full_path",
                     "/not/published")
     pub = _publisher(tmp_path, "--rate", RATE, "--sim-duration", 1, "--speed", 1,
-                     "--wait-topics", "/vehicle/state")
-    info = last_json_with(pub, "published", timeout=60)
+                     "--wait-topics", "/vehicle/state", "--wait-subscribers", 60)
+    info = last_json_with(pub, "published", timeout=120)
+    assert "recording /vehicle/state" in rec.log_text(), ("the recorder never saw the publisher", rec.log_text())
     assert info["acked"], "the recorder did not acknowledge every sample within the publisher's --ack-timeout"
     n_pub = info["published"]["/vehicle/state"]
     # acknowledged is not yet written: on a loaded machine the recorder may still be taking them

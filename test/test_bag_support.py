@@ -21,8 +21,24 @@ def env() -> dict:
     return e
 
 
-def start(name: str, module: str, *args, log_dir, timeout_s: float = 90.0) -> procs.ManagedProcess:
-    return procs.start(name, procs.python_module_cmd(module, *args), env=env(), log_dir=log_dir,
+def udp_only_profile(directory) -> pathlib.Path:
+    """The package's loopback profile without its shared-memory transport, for a process a test
+    kills with SIGKILL: a killed participant leaves its shared-memory segments behind in
+    /dev/shm, and later participants of the same domain can then fail to discover each other."""
+    text = (ROOT / "config" / "fastdds_loopback.xml").read_text()
+    out = text.replace("<transport_id>lpv_shm</transport_id>\n          <transport_id>lpv_udp_loopback</transport_id>",
+                       "<transport_id>lpv_udp_loopback</transport_id>")
+    assert out != text and "127.0.0.1" in out
+    path = pathlib.Path(directory) / "fastdds_loopback_udp.xml"
+    path.write_text(out)
+    return path
+
+
+def start(name: str, module: str, *args, log_dir, timeout_s: float = 90.0, profile=None) -> procs.ManagedProcess:
+    e = env()
+    if profile is not None:
+        procs.dds_profile_env(e, profile)
+    return procs.start(name, procs.python_module_cmd(module, *args), env=e, log_dir=log_dir,
                        timeout_s=timeout_s, cwd=str(ROOT))
 
 
