@@ -29,8 +29,8 @@ def _recorder(out, log_dir, *extra, name="recorder", profile=None):
     return p
 
 
-def _publisher(log_dir, *extra, name="synthetic"):
-    return start(name, "lpv_mpc_av.bag.synthetic", *extra, log_dir=log_dir)
+def _publisher(log_dir, *extra, name="synthetic", profile=None):
+    return start(name, "lpv_mpc_av.bag.synthetic", *extra, log_dir=log_dir, profile=profile)
 
 
 def test_sixty_sim_seconds_at_200hz_nothing_lost(tmp_path):
@@ -120,10 +120,12 @@ def test_sigterm_closes_bag_with_metadata_v8_all_topics(tmp_path):
 
 def test_sigkill_keeps_completed_chunks_and_repair_restores(tmp_path):
     bag = tmp_path / "killed"
-    # UDP only: the killed recorder leaves no shared-memory segments for the tests after it
-    rec = _recorder(bag, tmp_path, "--flush-interval", "0.25", profile=udp_only_profile(tmp_path))
+    # UDP only: the killed recorder (and the publisher stopped under it) leave no shared-memory
+    # segments for the tests after them
+    udp = udp_only_profile(tmp_path)
+    rec = _recorder(bag, tmp_path, "--flush-interval", "0.25", profile=udp)
     pub = _publisher(tmp_path, "--rate", RATE, "--sim-duration", 8, "--speed", 1, "--no-full-path",
-                     "--slow-every", 0)
+                     "--slow-every", 0, profile=udp)
     try:
         assert wait_for_text(rec, "recording /vehicle/state", 20), rec.log_text()
         time.sleep(2.5)
@@ -159,10 +161,13 @@ def test_topics_parameter_selects_what_is_recorded(tmp_path):
     samples of that moment: DDS, not the recorder. The recorder's own log says how many it
     received.)"""
     bag = tmp_path / "some"
+    # UDP only: twice in CI (after the SIGKILL test, in the same domain) these two never discovered
+    # each other over the shared-memory transport; the selection is what this test is about
+    udp = udp_only_profile(tmp_path)
     rec = _recorder(bag, tmp_path, "--topics", "/vehicle/state", "/reference/full_path",
-                    "/not/published")
+                    "/not/published", profile=udp)
     pub = _publisher(tmp_path, "--rate", RATE, "--sim-duration", 1, "--speed", 1,
-                     "--wait-topics", "/vehicle/state", "--wait-subscribers", 60)
+                     "--wait-topics", "/vehicle/state", "--wait-subscribers", 60, profile=udp)
     info = last_json_with(pub, "published", timeout=120)
     assert "recording /vehicle/state" in rec.log_text(), ("the recorder never saw the publisher", rec.log_text())
     assert info["acked"], "the recorder did not acknowledge every sample within the publisher's --ack-timeout"
