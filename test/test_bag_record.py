@@ -166,24 +166,29 @@ def test_topics_parameter_selects_what_is_recorded(tmp_path):
     udp = udp_only_profile(tmp_path)
     rec = _recorder(bag, tmp_path, "--topics", "/vehicle/state", "/reference/full_path",
                     "/not/published", profile=udp)
-    pub = _publisher(tmp_path, "--rate", RATE, "--sim-duration", 1, "--speed", 1,
-                     "--wait-topics", "/vehicle/state", "--wait-subscribers", 60, profile=udp)
-    info = last_json_with(pub, "published", timeout=120)
-    assert "recording /vehicle/state" in rec.log_text(), ("the recorder never saw the publisher", rec.log_text())
-    assert info["acked"], "the recorder did not acknowledge every sample within the publisher's --ack-timeout"
-    n_pub = info["published"]["/vehicle/state"]
-    # acknowledged is not yet written: on a loaded machine the recorder may still be taking them
-    # from its reader; wait (bounded) until its closed chunks hold every state or stop growing
-    end, last, since = time.monotonic() + 60, -1, time.monotonic()
-    while time.monotonic() < end:
-        mcaps = list(bag.glob("*.mcap"))
-        count = scan_mcap(mcaps[0]).topic_counts().get("/vehicle/state", 0) if mcaps else 0
-        if count >= n_pub or (count > 0 and count == last and time.monotonic() - since > 3.0):
-            break
-        if count != last:
-            last, since = count, time.monotonic()
-        time.sleep(0.25)
-    assert rec.stop() == 0
+    try:
+        pub = _publisher(tmp_path, "--rate", RATE, "--sim-duration", 1, "--speed", 1,
+                         "--wait-topics", "/vehicle/state", "--wait-subscribers", 60, profile=udp)
+        info = last_json_with(pub, "published", timeout=120)
+        assert "recording /vehicle/state" in rec.log_text(), ("the recorder never saw the publisher", rec.log_text())
+        assert info["acked"], "the recorder did not acknowledge every sample within the publisher's --ack-timeout"
+        n_pub = info["published"]["/vehicle/state"]
+        # acknowledged is not yet written: on a loaded machine the recorder may still be taking them
+        # from its reader; wait (bounded) until its closed chunks hold every state or stop growing
+        end, last, since = time.monotonic() + 60, -1, time.monotonic()
+        while time.monotonic() < end:
+            mcaps = list(bag.glob("*.mcap"))
+            count = scan_mcap(mcaps[0]).topic_counts().get("/vehicle/state", 0) if mcaps else 0
+            if count >= n_pub or (count > 0 and count == last and time.monotonic() - since > 3.0):
+                break
+            if count != last:
+                last, since = count, time.monotonic()
+            time.sleep(0.25)
+    finally:  # stopped whatever happened above (a failed assertion once left the recorder running)
+        code = rec.stop()
+        if "pub" in locals():
+            pub.stop()
+    assert code == 0
     import re
     got = re.search(r"/vehicle/state: (\d+) received, (\d+) written", rec.log_text())
     assert got and got.group(1) == got.group(2), rec.log_text()
