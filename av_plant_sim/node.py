@@ -17,7 +17,8 @@ Two modes (parameter ``mode``):
 
 - ``realtime`` (default): the node clock. Before the first command the held initial state is
   published at ``publish_rate``, stamped with the current time, once ``vehicle/start`` has had
-  ``start_subscribers`` subscribers (the reference node) for ``start_settle`` seconds (DDS
+  ``min_subscribers`` vehicle/state subscribers (the controller; and the recorder: ``lpv-mpc run
+  --bag`` sets 2) and ``start_subscribers`` subscribers (the reference node) for ``start_settle`` seconds (DDS
   discovery is not symmetric: so the reference hears t0 at once, and no controller answers a held
   vehicle for long); t0 is the first command's arrival. Then it integrates at ``integration_rate`` with the latest command held, publishes at
   ``publish_rate`` and ends after ``duration`` seconds.
@@ -72,6 +73,7 @@ MODES = ("realtime", "lockstep")
 DEFAULT_MODE = "realtime"
 DEFAULT_SCENARIO = "u_shape"
 CSV_HEADER = "t_ns,Vx,Vy,psi,psidot,X,Y,delta,a"
+STATE_HISTORY = 100           # vehicle/state writer history (KEEP_LAST): 1 s at the default 100 Hz
 WAIT_LOG_PERIOD_S = 5.0       # while holding for the first command: one log line this often
 ABORT_CHECK_PERIOD_NS = NS_PER_S  # realtime: distance to the reference checked this often (lockstep: every 20 steps)
 
@@ -114,8 +116,9 @@ def specs() -> list[Spec]:
         Spec("start_settle", 1.0, "realtime: wall seconds the vehicle/start subscribers must have been matched "
              "before the plant publishes the held state (and so gets its first command): DDS discovery is not "
              "symmetric, the reference may learn of the plant later than the plant of it", 0.0, 60.0, True),
-        Spec("min_subscribers", 1, "lockstep: vehicle/state subscribers to wait for before sending the "
-             "first state", 0, 100, True),
+        Spec("min_subscribers", 1, "vehicle/state subscribers to wait for before sending the first state "
+             "(lockstep) or publishing the held state (realtime): the controller, and a recorder that must hold "
+             "every state of the run", 0, 100, True),
         Spec("start_delay", 0.0, "lockstep: wall seconds to wait once the subscribers are there", 0.0, 600.0,
              True),
         Spec("frame_id", "map", "frame of the pose (and of vehicle/start)", read_only=True),
@@ -229,7 +232,10 @@ class PlantNode(Node):
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.state_pub = self.create_publisher(Odometry, C.STATE, reliable,
+        # the writer keeps the last STATE_HISTORY states for readers that have not acknowledged them:
+        # a reliable subscriber (the recorder) stalled for up to a second at 100 Hz loses none
+        state_qos = QoSProfile(depth=STATE_HISTORY, reliability=ReliabilityPolicy.RELIABLE)
+        self.state_pub = self.create_publisher(Odometry, C.STATE, state_qos,
                                                event_callbacks=PublisherEventCallbacks(**qos_errors))
         self.start_pub = self.create_publisher(Header, START, latched,
                                                event_callbacks=PublisherEventCallbacks(**qos_errors))
@@ -270,6 +276,7 @@ class PlantNode(Node):
             self.next_check_ns = None
             self.start_subscribers = v["start_subscribers"]
             self.start_settle = v["start_settle"]
+            self.min_subscribers = v["min_subscribers"]
             self.start_ready_since = None  # wall time since the vehicle/start subscribers are matched
             self.start_acked = None        # wall seconds from the start until every subscriber acknowledged it
             self.create_timer(1.0 / v["integration_rate"], self.integrate)
@@ -473,7 +480,11 @@ class PlantNode(Node):
 
     # -------------------------------------------------------------- realtime
     def start_ready(self) -> bool:
-        """realtime: vehicle/start has its subscribers, matched for start_settle seconds."""
+        """realtime: vehicle/state has min_subscribers matched, and vehicle/start its subscribers,
+        matched for start_settle seconds."""
+        if self.state_pub.get_subscription_count() < self.min_subscribers:
+            self.start_ready_since = None
+            return False
         if not self.start_subscribers:
             return True
         if self.start_pub.get_subscription_count() < self.start_subscribers:
@@ -525,8 +536,10 @@ class PlantNode(Node):
         if not self.started:  # holding: the initial state, stamped now
             if not self.start_ready():
                 # no state yet, so no controller winds up against a vehicle that does not move
-                self.log_waiting(f"waiting for {self.resolve_topic_name(START)} to have {self.start_subscribers} "
-                                 f"subscriber(s) for {self.start_settle:g} s (the reference node; "
+                self.log_waiting(f"waiting for {self.resolve_topic_name(C.STATE)} to have {self.min_subscribers} "
+                                 f"subscriber(s) ({self.state_pub.get_subscription_count()} now) and "
+                                 f"{self.resolve_topic_name(START)} {self.start_subscribers} "
+                                 f"for {self.start_settle:g} s (the reference node; "
                                  f"{self.start_pub.get_subscription_count()} now) before publishing the state")
                 return
             t = self.get_clock().now().nanoseconds

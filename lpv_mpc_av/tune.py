@@ -59,6 +59,7 @@ class ClosedLoopFitness:
     speed: float | None = None
     plant: PlantConfig | None = None             # the simulated vehicle (None: the linear plant)
     plant_vehicle: VehicleParams | None = None   # the bicycle plants' parameters (None: the controller's)
+    crosstrack_weight: float = 0.0               # cost += this x integral of |cross-track error| dt (0: the thesis's)
 
     def evaluate(self, x, all_metrics: bool = True) -> dict:
         """Fitness of one closed loop (and, with ``all_metrics``, every metric of lpv-mpc sim)."""
@@ -70,6 +71,7 @@ class ClosedLoopFitness:
         except ParameterError as exc:
             return {"fitness": INVALID_PENALTY, "reason": str(exc)}
         ref = make_reference(self.scenario, speed=self.speed)
+        all_metrics = all_metrics or self.crosstrack_weight > 0
         r = simulate(ref, self.base.replace(weights=weights), duration=self.duration, abort_error_m=ABORT_ERROR_M,
                      compute_metrics=all_metrics, plant=self.plant, plant_vehicle=self.plant_vehicle)
         duration = float(ref.sim_time if self.duration is None else self.duration)
@@ -78,12 +80,20 @@ class ClosedLoopFitness:
             return {"fitness": DIVERGED_PENALTY * (2.0 - done), "reason": r.aborted, "metrics": r.metrics}
         fit = r.metrics["fitness"] if all_metrics else M.fitness(r.t, r.states, M.reference_states(ref, r.t))
         f = fit + QP_FAILURE_PENALTY * r.qp_failures
+        if self.crosstrack_weight > 0:
+            f += self.crosstrack_weight * r.metrics["cross_track_integral_m_s"]
         if not math.isfinite(f):
             return {"fitness": DIVERGED_PENALTY * 2.0, "reason": "non-finite fitness", "metrics": r.metrics}
         return {"fitness": float(f), "metrics": r.metrics}
 
     def __call__(self, x) -> float:
         return self.evaluate(x, all_metrics=False)["fitness"]
+
+
+def check_crosstrack_weight(w: float) -> float:
+    if not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0):
+        raise ParameterError(f"--crosstrack-weight must be a finite number >= 0, got {w}")
+    return float(w)
 
 
 def robust_cost(costs, kappa: float = DEFAULT_KAPPA, tail_fraction: float = DEFAULT_TAIL_FRACTION) -> float:
@@ -104,6 +114,7 @@ class RobustFitness(PartedObjective):
     speed: float | None = None
     kappa: float = DEFAULT_KAPPA
     tail_fraction: float = DEFAULT_TAIL_FRACTION
+    crosstrack_weight: float = 0.0
 
     def __post_init__(self):
         if not self.scenarios or not self.plants:
@@ -112,6 +123,7 @@ class RobustFitness(PartedObjective):
             raise ParameterError(f"--kappa must be a finite number >= 0, got {self.kappa}")
         if not (0.0 <= self.tail_fraction <= 1.0):
             raise ParameterError(f"--tail-fraction must be in [0, 1], got {self.tail_fraction}")
+        check_crosstrack_weight(self.crosstrack_weight)
 
     @property
     def n_parts(self) -> int:
@@ -120,7 +132,7 @@ class RobustFitness(PartedObjective):
     def member(self, j: int) -> ClosedLoopFitness:
         s, p = self.scenarios[j // len(self.plants)], self.plants[j % len(self.plants)]
         return ClosedLoopFitness(s, self.base, duration=self.duration, speed=self.speed,
-                                 plant=None if p.is_default else p)
+                                 plant=None if p.is_default else p, crosstrack_weight=self.crosstrack_weight)
 
     def evaluate_part(self, j: int, x) -> float:
         return self.member(j)(x)
@@ -161,6 +173,9 @@ def configure_parser(p):
     p.add_argument("--tail-fraction", type=float, default=DEFAULT_TAIL_FRACTION,
                    help="robust fitness: the worst-case term is the mean of the worst ceil(F * members) costs "
                         "(default 0: the max; 1: the mean)")
+    p.add_argument("--crosstrack-weight", type=float, default=0.0, metavar="W",
+                   help="add W x the time integral of the cross-track error [m s] to every run's cost (default 0: "
+                        "the thesis's fitness, which hardly sees the lateral error of a lane change)")
     p.add_argument("--initial", metavar="WEIGHTS", action="append", default=[],
                    help="put a particle of the initial swarm at these weights (repeatable): 'preset' (the preset's "
                         "weights, config/controller.yaml's for --preset default), or as --weights; MATLAB's "
@@ -203,6 +218,8 @@ def tune(args, progress=True):
     problem = {"scenario": args.scenario, "controller": args.controller, "preset": preset,
                "mpc": dataclasses.asdict(base.mpc), "duration": args.duration,
                "fitness": "thesis: sum of trapezoidal integrals of |state error|"}
+    if objective.crosstrack_weight:  # absent at 0: old checkpoints resume
+        problem["crosstrack_weight"] = objective.crosstrack_weight
     if robust:  # absent otherwise: old checkpoints resume
         problem["plants"] = [dataclasses.asdict(p) for p in objective.plants]
         problem["plants_spec"] = args.plants
@@ -323,11 +340,13 @@ def objective_of(args):
         plant, base, _ = build_plant(one, base)
         plants = parse_ensemble(plants_spec).members if plants_spec else (plant,)
         objective = RobustFitness(tuple(scenarios), base, plants, duration=args.duration, speed=args.speed,
+                                  crosstrack_weight=getattr(args, "crosstrack_weight", 0.0),
                                   kappa=getattr(args, "kappa", DEFAULT_KAPPA),
                                   tail_fraction=getattr(args, "tail_fraction", DEFAULT_TAIL_FRACTION))
         return objective, preset, plant
     base, preset = build_config(args, args.controller)
     plant, base, plant_vehicle = build_plant(args, base)
     objective = ClosedLoopFitness(args.scenario, base, duration=args.duration, speed=args.speed,
-                                  plant=None if plant.is_default else plant, plant_vehicle=plant_vehicle)
+                                  plant=None if plant.is_default else plant, plant_vehicle=plant_vehicle,
+                                  crosstrack_weight=check_crosstrack_weight(getattr(args, "crosstrack_weight", 0.0)))
     return objective, preset, plant

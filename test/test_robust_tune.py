@@ -268,6 +268,47 @@ def test_resume_refuses_another_ensemble(tmp_path, serial_run):
     assert rc == 2
 
 
+def test_crosstrack_weight_adds_the_integral_of_the_lateral_error(tmp_path, serial_run, capsys):
+    """--crosstrack-weight W: every run's cost is the thesis fitness + W x the trapezoidal integral of
+    the cross-track error, from the run's own states (computed here independently)."""
+    from lpv_mpc_av import metrics as M
+    from lpv_mpc_av.sim import simulate
+    from lpv_mpc_av.tune import ClosedLoopFitness
+    from reference_publisher.references import make_reference
+    obj, _, _ = objective_of(args_for(tmp_path, "--crosstrack-weight", "7.5"))
+    assert obj.crosstrack_weight == 7.5 and all(obj.member(j).crosstrack_weight == 7.5 for j in range(obj.n_parts))
+    x = np.array([3.0, 0.5, 1.0, 0.1, 10.0, 10.0, 0.5, 0.5])
+    plant = obj.plants[1]
+    fit = ClosedLoopFitness("parabola", obj.base, duration=2.0, plant=plant)
+    r = simulate(make_reference("parabola"), obj.base.replace(weights=load_weights(str(_write_w(tmp_path, x)))),
+                 duration=2.0, plant=plant, abort_error_m=25.0)
+    ref = make_reference("parabola")
+    s = ref.sample(np.linspace(0.0, ref.t_end, int(ref.t_end / 0.01) + 1))
+    ct = M.cross_track(r.states[:, 4:6], np.column_stack([s.x, s.y]))
+    integral = float(np.sum(0.5 * (ct[1:] + ct[:-1]) * np.diff(r.t)))
+    assert integral > 1e-4  # the servo plant leaves a lateral error to price
+    plain = fit(x)
+    weighted = dataclasses.replace(fit, crosstrack_weight=7.5)(x)
+    assert plain == pytest.approx(r.metrics["fitness"], rel=1e-12)
+    assert weighted == pytest.approx(plain + 7.5 * integral, rel=1e-9)
+    # refused when negative or not finite; part of the checkpoint: a resume with another weight is refused
+    for bad in ("-1", "nan", "inf"):
+        with pytest.raises(ParameterError, match="--crosstrack-weight"):
+            objective_of(args_for(tmp_path, "--crosstrack-weight", bad))
+    rc = cli.main(["tune", "--scenario", "parabola", "--plants", "linear;linear:servo=0.05", "--swarm", "3",
+                   "--generations", "3", "--duration", "2", "--resume", str(serial_run[3]), "--no-progress",
+                   "--workers", "1", "--crosstrack-weight", "2"])
+    assert rc == 2 and "different problem (differs in: problem)" in capsys.readouterr().err
+
+
+def _write_w(tmp_path, x):
+    from lpv_mpc_av.params import Weights
+    from lpv_mpc_av.tune import weights_yaml
+    f = tmp_path / "w.yaml"
+    f.write_text(weights_yaml(Weights.from_vector(x)))
+    return f
+
+
 def test_plants_and_single_plant_options_exclude_each_other(tmp_path, capsys):
     rc = cli.main(["tune", "--scenario", "parabola", "--plants", "linear", "--plant", "cr-st", "--swarm", "3",
                    "--generations", "1", "--duration", "1", "--out", str(tmp_path), "--no-progress"])

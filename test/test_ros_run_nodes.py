@@ -355,3 +355,31 @@ def test_a_realtime_run_with_a_bag_holds_every_state_from_the_shared_start(tmp_p
     from lpv_mpc_av.bag.reader import read_bag
     starts = read_bag(tmp_path / "bag", [T.resolve(T.START)])[T.resolve(T.START)]
     assert [m.stamp.sec * NS_PER_S + m.stamp.nanosec for _t, m in starts] == [r["origin_ns"]]
+
+
+def test_a_realtime_plant_publishes_nothing_until_min_subscribers_have_matched_its_state(tmp_path):
+    """The flake of a real-time bag missing its first states: the recorder matched the state's
+    writer after the controller had started the run. The plant now holds back even the held state
+    until ``min_subscribers`` vehicle/state readers have matched (``lpv-mpc run --bag`` sets 2)."""
+    dom = domain(7)
+    watch = Watch(dom)
+    nodes = []
+    try:
+        nodes.append(launcher("plant", ["--ros-args", "-p", "min_subscribers:=2", "-p", "start_subscribers:=0"],
+                              dom, tmp_path))
+        plant = nodes[0]
+        want = "waiting for /vehicle/state to have 2 subscriber(s) (1 now)"
+        assert wait_for(lambda: want in plant.log_text(), 120.0), plant.log_text()
+        time.sleep(1.0)
+        assert not watch.snapshot()[0], "the plant published with one of its two state readers"
+        # a second reader: the held state comes
+        from nav_msgs.msg import Odometry
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        second = []
+        watch.node.create_subscription(Odometry, T.resolve(T.STATE), second.append,
+                                       QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        assert wait_for(lambda: len(watch.snapshot()[0]) >= 5 and second, 120.0), plant.log_text()
+        assert not watch.snapshot()[1] and not watch.snapshot()[2]  # still holding: no start, no command
+    finally:
+        watch.close()
+        stop_all_clean(nodes)
