@@ -22,10 +22,9 @@ import math
 import numpy as np
 
 from lpv_mpc_av import params as P
-from lpv_mpc_av.sim import reference_waypoints, simulate
+from lpv_mpc_av.sim import reference_waypoints, simulate, simulate_disturbed
 from lpv_mpc_controller import core as C
 from lpv_mpc_controller.core import ControllerCore
-from lpv_mpc_controller.delay import DelayCompensator
 from reference_publisher.references import Reference, ReferenceSample
 
 LAST = 100  # the last 5 s at Ts = 0.05 s
@@ -47,22 +46,6 @@ class Circle(Reference):
         n = t.shape[0]
         return ReferenceSample(t, self.radius * np.cos(th), self.radius * np.sin(th), th + math.pi / 2,
                                np.full(n, self.speed), np.full(n, self.speed / self.radius))
-
-
-def with_disturbance(cfg, ref, dist):
-    """Closed loop on the controller's own model plus a constant (Vx', Vy', yaw rate') disturbance."""
-    wp, steps = reference_waypoints(ref, ref.sim_time, cfg.mpc.ts_ns, cfg.mpc.horizon)
-    core = ControllerCore(cfg)
-    x = ref.initial_state()
-    d = DelayCompensator(0.0, cfg.vehicle, (0.0, 0.0))
-    xs = [x]
-    for k in range(steps):
-        cmd = core.compute(k * cfg.mpc.ts_ns, x, wp)
-        d.reset()
-        d.record(k * cfg.mpc.ts_ns, cmd.u)
-        x = d.predict_to(k * cfg.mpc.ts_ns, x, (k + 1) * cfg.mpc.ts_ns, dist)
-        xs.append(x)
-    return np.array(xs)
 
 
 def error(ref, xs, ts):
@@ -117,7 +100,7 @@ def case(name, cfg):
     dist = {"straight, yaw acceleration 1 rad/s^2": (Straight(), (0.0, 0.0, 1.0)),
             "straight, lateral acceleration 0.3 m/s^2": (Straight(), (0.0, 0.3, 0.0)),
             "circle, yaw acceleration 0.5 rad/s^2": (Circle(), (0.0, 0.0, 0.5))}[name]
-    return error(dist[0], with_disturbance(cfg, dist[0], dist[1]), cfg.mpc.ts)
+    return error(dist[0], simulate_disturbed(dist[0], cfg, dist[1]), cfg.mpc.ts)
 
 
 CASES = ("straight, rolling resistance x5", "straight, yaw acceleration 1 rad/s^2",

@@ -141,3 +141,24 @@ def simulate(reference, cfg: ControllerConfig, *, duration: float | None = None,
         res.metrics["scenario"] = getattr(reference, "name", "path")
         res.metrics["plant"] = plant_cfg.label()
     return res
+
+
+def simulate_disturbed(reference, cfg: ControllerConfig, dist) -> np.ndarray:
+    """The closed loop on the controller's own model plus a constant additive disturbance
+    ``dist`` = (Vx', Vy', yaw rate') [m/s^2, m/s^2, rad/s^2], over the reference's sim_time; the
+    plant step is the delay compensator's exact prediction of that model (no delay, no servo).
+    Returns the states (steps + 1, 6), the initial state first. For offset-free checks
+    (docs/robust.md, ``bench/offset_free.py``)."""
+    from lpv_mpc_controller.delay import DelayCompensator
+    wp, steps = reference_waypoints(reference, reference.sim_time, cfg.mpc.ts_ns, cfg.mpc.horizon)
+    core = ControllerCore(cfg)
+    x = reference.initial_state()
+    d = DelayCompensator(0.0, cfg.vehicle, (0.0, 0.0))
+    xs = [x]
+    for k in range(steps):
+        cmd = core.compute(k * cfg.mpc.ts_ns, x, wp)
+        d.reset()
+        d.record(k * cfg.mpc.ts_ns, cmd.u)
+        x = d.predict_to(k * cfg.mpc.ts_ns, x, (k + 1) * cfg.mpc.ts_ns, dist)
+        xs.append(x)
+    return np.array(xs)

@@ -478,11 +478,12 @@ def finish(ws, wi, z, u_prev, out):
 
 
 @_jit
-def _linearise_point(ws, wi, Ad, Bd, cd, vx, vy, psi, r, d, a, xa, clamp_affine):
+def _linearise_point(ws, wi, Ad, Bd, cd, vx, vy, psi, r, d, a, xa, clamp_affine, S):
     """(Ad, Bd, cd) (6 x 6, 6 x 2, 6: row i of the model arrays, or scratch) of the affine model
     x' = df/dx x + df/du u + (f - df/dx xa - df/du u) at (x, u) with Vx clamped to vx_min (xa: the
     state itself, clamped when clamp_affine), discretised: euler Ad = I + Ts df/dx, Bd = Ts df/du,
-    c = Ts (f - df/dx xa - df/du u); rk4 / zoh by model.discretise. f and df/dx, df/du from model.rhs and model.jacobian."""
+    c = Ts (f - df/dx xa - df/du u); rk4 / zoh by model.discretise_into with the caller's scratch S (4, 6, 9),
+    allocated once per step, not per point. f and df/dx, df/du from model.rhs and model.jacobian."""
     o = _foff(wi)
     vp = ws[o[F_VP]:o[F_VP + 1]]
     ts, vx_min = ws[o[F_LIM] + 6], ws[o[F_LIM]]
@@ -535,7 +536,7 @@ def _linearise_point(ws, wi, Ad, Bd, cd, vx, vy, psi, r, d, a, xa, clamp_affine)
         for k in range(6):
             cd[k] *= ts
     else:  # in place: discretise reads all of (A, B, c) before it writes
-        model.discretise(J, Bd, cd, ts, disc, J, Bd, cd)
+        model.discretise_into(J, Bd, cd, ts, disc, J, Bd, cd, S)
 
 
 @_jit
@@ -546,7 +547,8 @@ def ltv_model(ws, wi, x0, u_prev):
     A = ws[o[F_A]:o[F_A + 1]].reshape((N, 6, 6))
     B = ws[o[F_B]:o[F_B + 1]].reshape((N, 6, 2))
     cvec = ws[o[F_CVEC]:o[F_CVEC + 1]].reshape((N, 6))
-    _linearise_point(ws, wi, A[0], B[0], cvec[0], x0[0], x0[1], x0[2], x0[3], u_prev[0], u_prev[1], x0, True)
+    S = np.empty((4, 6, 9)) if int(ws[o[F_LIM] + 7]) != 0 else np.empty((1, 1, 1))  # rk4 / zoh scratch
+    _linearise_point(ws, wi, A[0], B[0], cvec[0], x0[0], x0[1], x0[2], x0[3], u_prev[0], u_prev[1], x0, True, S)
     for i in range(1, N):
         for k in range(36):
             ws[o[F_A] + 36 * i + k] = ws[o[F_A] + k]
@@ -575,6 +577,7 @@ def rollout(ws, wi, x0, u_plan, xs, linearise):
     cvec = ws[o[F_CVEC]:o[F_CVEC + 1]].reshape((N, 6))
     if disc == 2 and not linearise:  # the point's model, without touching the model arrays
         Ad, Bd, cd = np.empty((6, 6)), np.empty((6, 2)), np.empty(6)
+    S = np.empty((4, 6, 9)) if disc != 0 else np.empty((1, 1, 1))  # discretisation scratch, once per rollout
     for j in range(6):
         xs[0, j] = x0[j]
     for i in range(N):
@@ -582,9 +585,9 @@ def rollout(ws, wi, x0, u_plan, xs, linearise):
         d, a = u_plan[i, 0], u_plan[i, 1]
         if linearise:
             Ad, Bd, cd = A[i], B[i], cvec[i]
-            _linearise_point(ws, wi, Ad, Bd, cd, vx, vy, psi, r, d, a, xs[i], False)
+            _linearise_point(ws, wi, Ad, Bd, cd, vx, vy, psi, r, d, a, xs[i], False, S)
         elif disc == 2:
-            _linearise_point(ws, wi, Ad, Bd, cd, vx, vy, psi, r, d, a, xs[i], False)
+            _linearise_point(ws, wi, Ad, Bd, cd, vx, vy, psi, r, d, a, xs[i], False, S)
         if disc == 2:
             for k in range(6):
                 s = cd[k] + Bd[k, 0] * d + Bd[k, 1] * a

@@ -226,6 +226,24 @@ ZOH_THETA = 0.5
 
 
 @_jit
+def _mul_into(X, E, T, W):
+    """W (6 x 9) = [0, E] + X T: X 6 x 6, E 6 x 3, T 6 x 9 (W must not be T); zeros of X skipped.
+    The one product of the Taylor series (X = A h, E = h [B, c]) and of its squaring (X, E = T's
+    own blocks)."""
+    for r in range(6):
+        for j in range(6):
+            W[r, j] = 0.0
+        W[r, 6] = E[r, 0]
+        W[r, 7] = E[r, 1]
+        W[r, 8] = E[r, 2]
+        for l in range(6):
+            a = X[r, l]
+            if a != 0.0:
+                for j in range(9):
+                    W[r, j] += a * T[l, j]
+
+
+@_jit
 def _taylor(Ah, Eh, q, T, W):
     """T (6 x 9) = top rows of sum_{k=0..q} (M h)^k / k!, M h = [[Ah, Eh], [0, 0]] (Eh: 6 x 3
     = h [B, c]), by Horner: T <- [I, 0] + (M h / k) [T; 0, I] for k = q..1 (W: scratch). The
@@ -235,17 +253,7 @@ def _taylor(Ah, Eh, q, T, W):
             T[r, j] = 1.0 if j == r else 0.0
     for k in range(q, 0, -1):
         ik = 1.0 / k
-        for r in range(6):
-            for j in range(6):
-                W[r, j] = 0.0
-            W[r, 6] = Eh[r, 0]
-            W[r, 7] = Eh[r, 1]
-            W[r, 8] = Eh[r, 2]
-            for l in range(6):
-                a = Ah[r, l]
-                if a != 0.0:
-                    for j in range(9):
-                        W[r, j] += a * T[l, j]
+        _mul_into(Ah, Eh, T, W)
         for r in range(6):
             for j in range(9):
                 T[r, j] = W[r, j] * ik + (1.0 if j == r else 0.0)
@@ -295,17 +303,7 @@ def discretise_into(A, B, c, ts, method, Ad, Bd, cd, S):
         Eh[r, 2] = h * c[r]
     _taylor(Ah, Eh, 4 if method == 1 else ZOH_DEGREE, T, W)
     for _ in range(s):  # E^2 = [[Phi, G], [0, I]]^2: top rows Phi [Phi, G] + [0, G]
-        for r in range(6):
-            for j in range(6):
-                W[r, j] = 0.0
-            W[r, 6] = T[r, 6]
-            W[r, 7] = T[r, 7]
-            W[r, 8] = T[r, 8]
-            for l in range(6):
-                a = T[r, l]
-                if a != 0.0:
-                    for j in range(9):
-                        W[r, j] += a * T[l, j]
+        _mul_into(T[:, :6], T[:, 6:], T, W)
         for r in range(6):
             for j in range(9):
                 T[r, j] = W[r, j]

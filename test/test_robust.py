@@ -137,7 +137,8 @@ def test_a_steady_mismatch_gives_no_steady_error_with_the_disturbance_estimate(m
             r = simulate(ref, c, plant_vehicle=dataclasses.replace(cfg.vehicle, mu=0.1), plant=plant)
             xs, t = r.states[1:], r.t[1:]
         else:
-            xs = run_with_disturbance(c, ref, (0.0, 0.0, 1.0))
+            from lpv_mpc_av.sim import simulate_disturbed
+            xs = simulate_disturbed(ref, c, (0.0, 0.0, 1.0))[1:]
             t = cfg.mpc.ts * np.arange(1, len(xs) + 1)
         last = slice(-100, None)  # the last 5 s
         err[g] = float(np.max(np.hypot(xs[last, 4] - ref.speed * t[last], xs[last, 5])))
@@ -155,24 +156,6 @@ class Straight(Reference):
     def _sample_inside(self, t):
         n = t.shape[0]
         return ReferenceSample(t, self.speed * t, np.zeros(n), np.zeros(n), np.full(n, self.speed), np.zeros(n))
-
-
-def run_with_disturbance(cfg, ref, dist):
-    """The closed loop on the controller's own model plus a constant disturbance dist = (Vx', Vy',
-    yaw rate') [m/s^2, m/s^2, rad/s^2] (the plant: the compensator's exact prediction of that model)."""
-    from lpv_mpc_av.sim import reference_waypoints
-    wp, steps = reference_waypoints(ref, ref.sim_time, cfg.mpc.ts_ns, cfg.mpc.horizon)
-    core = ControllerCore(cfg)
-    x = ref.initial_state()
-    d = DelayCompensator(0.0, cfg.vehicle, (0.0, 0.0))
-    xs = []
-    for k in range(steps):
-        cmd = core.compute(k * cfg.mpc.ts_ns, x, wp)
-        d.reset()
-        d.record(k * cfg.mpc.ts_ns, cmd.u)
-        x = d.predict_to(k * cfg.mpc.ts_ns, x, (k + 1) * cfg.mpc.ts_ns, dist)
-        xs.append(x)
-    return np.array(xs)
 
 
 def test_disturbance_estimate_resets_on_a_safe_command_and_skips_gaps():
