@@ -14,14 +14,24 @@ prediction assumes: ``auto`` = the plant's servo_tau, default 0), ``--controller
 default,matched`` chooses the vehicle-model columns to run. Plant ``linear-servo0.1-delay0.05``:
 the linear plant with a 0.1 s servo (no rate limit) and a 0.05 s delay (target (c)).
 
+Weights (``--weights preset,thesis,default,robust``: one column group per weight set and vehicle
+model): ``preset`` the preset's own (the thesis's per scenario in the thesis setting,
+config/controller.yaml's otherwise), ``thesis`` the thesis's weights of the scenario (its ramp
+weights on the lane changes), ``default`` config/controller.yaml's, ``robust``
+config/weights/robust.yaml, or any weights file. ``--readme`` writes the table into README.md
+between ``<!-- robustness:begin -->`` and ``<!-- robustness:end -->``.
+
 Usage: python bench/robustness.py [--workers 2] [--results out/robustness.jsonl] [--scenarios ramp,parabola,u_shape,lane_change[,dlc_untimed]]
        [--plants linear,linear-servo-delay,pacejka-dry,pacejka-snow,cr-st,cr-std,cr-mb,linear-servo0.1-delay0.05] [--duration T]
        [--controller-servo auto|T] [--controller-delay auto|D] [--disturbance-gain G] [--models default,matched] [--preset auto|thesis|default]
+       [--weights preset,thesis,default,robust] [--readme]
 """
 import argparse
 import concurrent.futures as cf
 import json
 import os
+import pathlib
+import re
 import sys
 import time
 
@@ -78,9 +88,21 @@ def options_label(opts):
                      for k, v in opts.items() if v) or "none"
 
 
+def case_weights(spec, scenario, cfg):
+    """The Weights of ``--weights`` entry ``spec`` for this scenario (``preset``: cfg's own)."""
+    from lpv_mpc_av.params import default_controller_config, load_weights
+    if spec == "preset":
+        return cfg.weights
+    if spec == "thesis":
+        return load_weights("thesis", scenario if scenario in ("ramp", "parabola", "u_shape") else "ramp")
+    if spec == "default":
+        return default_controller_config().weights
+    return load_weights(spec, scenario)
+
+
 def run_case(case):
-    """One closed loop: (plant config, scenario, matched, duration, controller options) -> figures."""
-    plant, scenario, matched, duration, opts = case
+    """One closed loop: (plant config, scenario, matched, duration, controller options, weights) -> figures."""
+    plant, scenario, matched, duration, opts, weights = case
     opts = dict(opts)
     preset = opts.pop("preset", "auto")
     import dataclasses
@@ -93,12 +115,13 @@ def run_case(case):
     base_vehicle = cfg.vehicle
     if matched:
         cfg = cfg.replace(vehicle=equivalent_vehicle(plant, cfg.vehicle))
-    cfg = cfg.replace(mpc=dataclasses.replace(cfg.mpc, **opts))
+    cfg = cfg.replace(mpc=dataclasses.replace(cfg.mpc, **opts), weights=case_weights(weights, scenario, cfg))
     t0 = time.perf_counter()
     r = simulate(make_scenario(scenario), cfg, duration=duration, plant=plant, plant_vehicle=base_vehicle)
     m = r.metrics
     ddelta = np.diff(np.concatenate([[0.0], r.inputs[:, 0]])) / cfg.mpc.ts if len(r.inputs) else np.zeros(1)
     return {"plant": plant.label(), "scenario": scenario, "matched": matched, "options": options_label(opts),
+            "weights": weights,
             "rms": m.get("cross_track_rms_m", float("nan")), "max": m.get("cross_track_max_m", float("nan")),
             "outcome": (r.aborted.split(":")[0] + f" ({r.t[-1]:.0f} s)") if r.aborted else "completed",
             "qp_failures": r.qp_failures,
@@ -121,23 +144,31 @@ def main():
     ap.add_argument("--preset", choices=("auto", "thesis", "default"), default="auto",
                     help="auto: the thesis setting (Np = Nc = 10, its weights) on ramp / parabola / u_shape, "
                          "config/controller.yaml (Np 30, Nc 15) on the others; thesis / default: that one everywhere")
+    ap.add_argument("--weights", default="preset",
+                    help="weight sets to run, comma-separated: preset, thesis, default, robust or a weights file")
+    ap.add_argument("--readme", action="store_true",
+                    help="write the table into README.md between <!-- robustness:begin --> and <!-- robustness:end -->")
     args = ap.parse_args()
     from lpv_mpc_av.parallel import ProcessPoolEvaluator
     plants = plant_cases(args.plants.split(","))
     scenarios = args.scenarios.split(",")
     models = [m == "matched" for m in args.models.split(",")]
-    key = lambda r: (r["plant"], r["scenario"], r["matched"], r.get("options", "none"))  # noqa: E731
+    weight_sets = args.weights.split(",")
+    columns = [(m, w) for w in weight_sets for m in models]
+    key = lambda r: (r["plant"], r["scenario"], r["matched"], r.get("options", "none"),  # noqa: E731
+                     r.get("weights", "preset"))
     cases = [(p, s, matched, args.duration,
-              controller_options(p, args.controller_servo, args.controller_delay, args.disturbance_gain, args.preset))
-             for p in plants for s in scenarios for matched in models]
+              controller_options(p, args.controller_servo, args.controller_delay, args.disturbance_gain, args.preset),
+              w)
+             for p in plants for s in scenarios for (matched, w) in columns]
     done = []
     if args.results and os.path.exists(args.results):
         with open(args.results) as fh:
             done = [json.loads(line) for line in fh if line.strip()]
-    wanted = {(c[0].label(), c[1], c[2], options_label(c[4])) for c in cases}
+    wanted = {(c[0].label(), c[1], c[2], options_label(c[4]), c[5]) for c in cases}
     done = [r for r in done if key(r) in wanted]
     have = {key(r) for r in done}
-    todo = [c for c in cases if (c[0].label(), c[1], c[2], options_label(c[4])) not in have]
+    todo = [c for c in cases if (c[0].label(), c[1], c[2], options_label(c[4]), c[5]) not in have]
     t0 = time.perf_counter()
     results = list(done)
     # the evaluators map objectives to floats; these runs return dicts, so use the same pool directly
@@ -147,33 +178,52 @@ def main():
         for fut in cf.as_completed(futures):
             r = fut.result()
             results.append(r)
-            print(f"  {len(results)}/{len(cases)}: {r['plant']} / {r['scenario']} / matched {r['matched']}: "
+            print(f"  {len(results)}/{len(cases)}: {r['plant']} / {r['scenario']} / matched {r['matched']} / "
+                  f"weights {r['weights']}: "
                   f"max {r['max']:.4f} m, {r['outcome']} ({r['wall_s']:.1f} s)", file=sys.stderr, flush=True)
             if args.results:
                 with open(args.results, "a") as fh:
                     fh.write(json.dumps(r) + "\n")
     wall = time.perf_counter() - t0
-    by = {(r["plant"], r["scenario"], r["matched"]): r for r in results}
-    print(f"# robustness: lpv (preset auto), {len(cases)} closed loops ({len(todo)} run now) on {args.workers} "
-          f"workers in {wall:.0f} s; controller options: servo {args.controller_servo}, delay "
-          f"{args.controller_delay}, disturbance gain {args.disturbance_gain:g}, preset {args.preset}")
+    by = {(r["plant"], r["scenario"], r["matched"], r.get("weights", "preset")): r for r in results}
+    lines = [f"robustness: lpv (preset {args.preset}), {len(cases)} closed loops; controller options: servo "
+             f"{args.controller_servo}, delay {args.controller_delay}, disturbance gain {args.disturbance_gain:g}"]
     head = {False: "default model", True: "matched model"}
-    print("| plant | scenario | controller options | " + " | ".join(
-        f"{head[m]}: RMS [m] | max [m] | outcome | p99 step [ms] | steering rate RMS [rad/s]" for m in models) + " |")
-    print("|---|---|---|" + "---:|---:|---|---:|---:|" * len(models))
+    lines.append("| plant | scenario | controller options | " + " | ".join(
+        f"{head[m]}, {w} weights: RMS / max [m] | outcome | p99 step [ms] | steering rate RMS [rad/s]"
+        for m, w in columns) + " |")
+    lines.append("|---|---|---|" + "---:|---|---:|---:|" * len(columns))
     for c in cases:
-        if c[2] != models[0]:
+        if (c[2], c[5]) != columns[0]:
             continue
         p, s = c[0], c[1]
         cells = []
-        for m in models:
-            a = by[(p.label(), s, m)]
+        for m, w in columns:
+            a = by[(p.label(), s, m, w)]
             qa = f", {a['qp_failures']} QP failures" if a["qp_failures"] else ""
-            cells.append(f"{a['rms']:.4f} | {a['max']:.4f} | {a['outcome']}{qa} | {a['p99_ms']:.3f} | "
+            cells.append(f"{a['rms']:.4f} / {a['max']:.4f} | {a['outcome']}{qa} | {a['p99_ms']:.3f} | "
                          f"{a['steer_rate_rms']:.4f}")
-        print(f"| {p.label()} | {s} | {options_label(c[4])} | " + " | ".join(cells) + " |", flush=True)
+        lines.append(f"| {p.label()} | {s} | {options_label(c[4])} | " + " | ".join(cells) + " |")
+    print(f"# {lines[0]} ({len(todo)} run now on {args.workers} workers in {wall:.0f} s)")
+    print("\n".join(lines[1:]), flush=True)
+    if args.readme:
+        write_readme(pathlib.Path(__file__).resolve().parents[1] / "README.md", lines, " ".join(sys.argv[1:]))
     slow = max(results, key=lambda r: r["wall_s"])
     print(f"\nslowest run: {slow['plant']} / {slow['scenario']}: {slow['wall_s']:.1f} s")
+
+
+BEGIN, END = "<!-- robustness:begin -->", "<!-- robustness:end -->"
+
+
+def write_readme(readme: pathlib.Path, lines, argv: str) -> None:
+    """Replace the text between BEGIN and END in the README by this table (refused without both)."""
+    text = readme.read_text()
+    if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
+        sys.exit(f"bench/robustness.py: {readme} needs one {BEGIN} ... {END} block for --readme")
+    body = (f"{BEGIN}\n`python bench/robustness.py {argv}` ({lines[0]}; cross-track error):\n\n"
+            + "\n".join(lines[1:]) + f"\n{END}")
+    readme.write_text(re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _m: body, text, flags=re.S))
+    print(f"wrote the table into {readme}", file=sys.stderr)
 
 
 if __name__ == "__main__":
