@@ -11,7 +11,11 @@ controller step [ms], RMS steering rate of the commands [rad/s].
 The controller's robustness options (docs/robust.md): ``--controller-servo auto|T`` (the servo the
 prediction assumes: ``auto`` = the plant's servo_tau, default 0), ``--controller-delay auto|D``
 (actuation_delay; ``auto`` = the plant's delay), ``--disturbance-gain G``; ``--models
-default,matched`` chooses the vehicle-model columns to run. Plant ``linear-servo0.1-delay0.05``:
+default,matched,identified`` chooses the vehicle-model columns to run: ``default`` the
+controller's own (the thesis's SUV: an unknown vehicle), ``matched`` the plant's equivalent
+linear-tyre parameters, ``identified`` what ``lpv-mpc identify --fit-servo`` fits to the 40 s
+excitation run of that plant driven by the default controller (``controller-servo auto`` is then
+the fitted servo lag, not the plant's). Plant ``linear-servo0.1-delay0.05``:
 the linear plant with a 0.1 s servo (no rate limit) and a 0.05 s delay (target (c)).
 
 Weights (``--weights preset,thesis,default,robust``: one column group per weight set and vehicle
@@ -23,7 +27,7 @@ between ``<!-- robustness:begin -->`` and ``<!-- robustness:end -->``.
 
 Usage: python bench/robustness.py [--workers 2] [--results out/robustness.jsonl] [--scenarios ramp,parabola,u_shape,lane_change[,dlc_untimed]]
        [--plants linear,linear-servo-delay,pacejka-dry,pacejka-snow,cr-st,cr-std,cr-mb,linear-servo0.1-delay0.05] [--duration T]
-       [--controller-servo auto|T] [--controller-delay auto|D] [--disturbance-gain G] [--models default,matched] [--preset auto|thesis|default]
+       [--controller-servo auto|T] [--controller-delay auto|D] [--disturbance-gain G] [--models default,matched,identified] [--preset auto|thesis|default]
        [--weights preset,thesis,default,robust] [--readme]
 """
 import argparse
@@ -72,20 +76,56 @@ def plant_cases(names):
     return out
 
 
-def controller_options(plant, servo, delay, gain, preset="auto"):
-    """The MPCSettings fields of the robustness options for this plant ("auto": the plant's value),
-    and the preset (auto: the thesis setting on ramp / parabola / u_shape, the shipped default otherwise)."""
+def controller_options(plant, servo, delay, gain, preset="auto", identified=False):
+    """The MPCSettings fields of the robustness options for this plant ("auto": the plant's value;
+    the identified model's servo lag for the identified model, set in run_case), and the preset
+    (auto: the thesis setting on ramp / parabola / u_shape, the shipped default otherwise)."""
     pick = lambda v, own: own if v == "auto" else float(v)  # noqa: E731
     out = {"servo_tau": pick(servo, plant.servo_tau), "actuation_delay": pick(delay, plant.delay),
            "disturbance_gain": float(gain)}
+    if identified and servo == "auto":
+        out["servo_tau_auto"] = 1.0
     if preset != "auto":
         out["preset"] = preset
     return out
 
 
+def model_of(r):
+    """The vehicle model of a result line (lines written before the identified model: ``matched``)."""
+    return r.get("model") or ("matched" if r.get("matched") else "default")
+
+
 def options_label(opts):
-    return ", ".join(f"{k} {v:g}" if not isinstance(v, str) else f"preset {v}"
-                     for k, v in opts.items() if v) or "none"
+    fitted = opts.get("servo_tau_auto")
+    return ", ".join("servo_tau fitted" if k == "servo_tau_auto" else
+                     f"{k} {v:g}" if not isinstance(v, str) else f"preset {v}"
+                     for k, v in opts.items() if v and not (fitted and k == "servo_tau")) or "none"
+
+
+_IDENTIFIED = {}
+
+
+def identified(plant):
+    """(vehicle, servo lag) that ``lpv-mpc identify --fit-servo`` fits (mass and axle distances
+    given, as a user measures them) to the 40 s excitation run of ``plant`` driven by the default
+    controller; once per plant and process."""
+    key = plant.label()
+    if key not in _IDENTIFIED:
+        import dataclasses
+        from av_plant_sim.plants import equivalent_vehicle
+        from lpv_mpc_av.identify import Dataset, fit
+        from lpv_mpc_av.params import default_controller_config
+        from lpv_mpc_av.sim import simulate
+        from reference_publisher.references import make_reference
+        cfg = default_controller_config()
+        g = equivalent_vehicle(plant, cfg.vehicle)
+        base = dataclasses.replace(cfg.vehicle, mass=g.mass, lf=g.lf, lr=g.lr, mu=g.mu)
+        run = simulate(make_reference("excite"), cfg, plant=plant, duration=40.0)
+        if run.aborted:
+            raise RuntimeError(f"{key}: the excitation run failed: {run.aborted}")
+        f = fit([Dataset(run.t, run.states, run.inputs, name=key)], base, fit_servo=True)
+        _IDENTIFIED[key] = (f.vehicle, round(float(f.servo_tau), 3))
+    return _IDENTIFIED[key]
 
 
 def case_weights(spec, scenario, cfg):
@@ -101,8 +141,8 @@ def case_weights(spec, scenario, cfg):
 
 
 def run_case(case):
-    """One closed loop: (plant config, scenario, matched, duration, controller options, weights) -> figures."""
-    plant, scenario, matched, duration, opts, weights = case
+    """One closed loop: (plant config, scenario, vehicle model, duration, controller options, weights) -> figures."""
+    plant, scenario, model, duration, opts, weights = case
     opts = dict(opts)
     preset = opts.pop("preset", "auto")
     import dataclasses
@@ -113,14 +153,20 @@ def run_case(case):
     cfg = thesis_preset(scenario if scenario in ("ramp", "parabola", "u_shape") else "ramp", "lpv") if thesis else \
         default_controller_config().replace(formulation="lpv")
     base_vehicle = cfg.vehicle
-    if matched:
+    if model == "matched":
         cfg = cfg.replace(vehicle=equivalent_vehicle(plant, cfg.vehicle))
+    elif model == "identified":
+        vehicle, servo = identified(plant)
+        cfg = cfg.replace(vehicle=vehicle)
+        if opts.get("servo_tau_auto"):
+            opts["servo_tau"] = servo
+    opts.pop("servo_tau_auto", None)
     cfg = cfg.replace(mpc=dataclasses.replace(cfg.mpc, **opts), weights=case_weights(weights, scenario, cfg))
     t0 = time.perf_counter()
     r = simulate(make_scenario(scenario), cfg, duration=duration, plant=plant, plant_vehicle=base_vehicle)
     m = r.metrics
     ddelta = np.diff(np.concatenate([[0.0], r.inputs[:, 0]])) / cfg.mpc.ts if len(r.inputs) else np.zeros(1)
-    return {"plant": plant.label(), "scenario": scenario, "matched": matched, "options": options_label(opts),
+    return {"plant": plant.label(), "scenario": scenario, "model": model, "options": options_label(opts),
             "weights": weights,
             "rms": m.get("cross_track_rms_m", float("nan")), "max": m.get("cross_track_max_m", float("nan")),
             "outcome": (r.aborted.split(":")[0] + f" ({r.t[-1]:.0f} s)") if r.aborted else "completed",
@@ -140,7 +186,8 @@ def main():
     ap.add_argument("--controller-servo", default="0", help="servo_tau of the prediction: auto (the plant's) or seconds")
     ap.add_argument("--controller-delay", default="0", help="actuation_delay: auto (the plant's) or seconds")
     ap.add_argument("--disturbance-gain", type=float, default=0.0)
-    ap.add_argument("--models", default="default,matched", help="vehicle models to run: default,matched")
+    ap.add_argument("--models", default="default,matched",
+                    help="vehicle models to run: default,matched,identified")
     ap.add_argument("--preset", choices=("auto", "thesis", "default"), default="auto",
                     help="auto: the thesis setting (Np = Nc = 10, its weights) on ramp / parabola / u_shape, "
                          "config/controller.yaml (Np 30, Nc 15) on the others; thesis / default: that one everywhere")
@@ -152,15 +199,19 @@ def main():
     from lpv_mpc_av.parallel import ProcessPoolEvaluator
     plants = plant_cases(args.plants.split(","))
     scenarios = args.scenarios.split(",")
-    models = [m == "matched" for m in args.models.split(",")]
+    models = args.models.split(",")
+    bad = [m for m in models if m not in ("default", "matched", "identified")]
+    if bad:
+        ap.error(f"--models: unknown {bad}")
     weight_sets = args.weights.split(",")
     columns = [(m, w) for w in weight_sets for m in models]
-    key = lambda r: (r["plant"], r["scenario"], r["matched"], r.get("options", "none"),  # noqa: E731
+    key = lambda r: (r["plant"], r["scenario"], model_of(r), r.get("options", "none"),  # noqa: E731
                      r.get("weights", "preset"))
-    cases = [(p, s, matched, args.duration,
-              controller_options(p, args.controller_servo, args.controller_delay, args.disturbance_gain, args.preset),
+    cases = [(p, s, m, args.duration,
+              controller_options(p, args.controller_servo, args.controller_delay, args.disturbance_gain, args.preset,
+                                 identified=m == "identified"),
               w)
-             for p in plants for s in scenarios for (matched, w) in columns]
+             for p in plants for s in scenarios for (m, w) in columns]
     done = []
     if args.results and os.path.exists(args.results):
         with open(args.results) as fh:
@@ -178,17 +229,17 @@ def main():
         for fut in cf.as_completed(futures):
             r = fut.result()
             results.append(r)
-            print(f"  {len(results)}/{len(cases)}: {r['plant']} / {r['scenario']} / matched {r['matched']} / "
+            print(f"  {len(results)}/{len(cases)}: {r['plant']} / {r['scenario']} / {r['model']} model / "
                   f"weights {r['weights']}: "
                   f"max {r['max']:.4f} m, {r['outcome']} ({r['wall_s']:.1f} s)", file=sys.stderr, flush=True)
             if args.results:
                 with open(args.results, "a") as fh:
                     fh.write(json.dumps(r) + "\n")
     wall = time.perf_counter() - t0
-    by = {(r["plant"], r["scenario"], r["matched"], r.get("weights", "preset")): r for r in results}
+    by = {(r["plant"], r["scenario"], model_of(r), r.get("weights", "preset")): r for r in results}
     lines = [f"robustness: lpv (preset {args.preset}), {len(cases)} closed loops; controller options: servo "
              f"{args.controller_servo}, delay {args.controller_delay}, disturbance gain {args.disturbance_gain:g}"]
-    head = {False: "default model", True: "matched model"}
+    head = {m: f"{m} model" for m in models}
     lines.append("| plant | scenario | controller options | " + " | ".join(
         f"{head[m]}, {w} weights: RMS / max [m] | outcome | p99 step [ms] | steering rate RMS [rad/s]"
         for m, w in columns) + " |")
