@@ -179,7 +179,8 @@ def test_identified_commonroad_vehicle(tmp_path, model, param_set):
     steering servo): the excitation run, driven by the default controller that does not know the
     car, recorded to a bag; identify fits the linear-tyre model and the servo lag; the identified
     yaw-rate gain is within 10 % of the plant's own steady-state gain, and with the identified
-    parameters (servo lag as actuation delay) the lane change is tracked within 0.2 m."""
+    parameters and the fitted servo lag in the prediction (``servo_tau``, as identify writes it)
+    the lane change is tracked within 0.2 m."""
     import dataclasses as dc
 
     from av_plant_sim.plants import equivalent_vehicle, make_plant
@@ -199,6 +200,6 @@ def test_identified_commonroad_vehicle(tmp_path, model, param_set):
         x = car.step((0.005, 0.0), 0.05)
     assert f.yaw_rate_gain[15.0] == pytest.approx(x[3] / 0.005, rel=0.10)
     assert 0.02 < f.servo_tau < 0.1
-    tuned = cfg.replace(vehicle=f.vehicle, mpc=dc.replace(cfg.mpc, actuation_delay=round(f.servo_tau, 3)))
+    tuned = cfg.replace(vehicle=f.vehicle, mpc=dc.replace(cfg.mpc, servo_tau=round(f.servo_tau, 3)))
     lane = simulate(make_reference("lane_change"), tuned, plant=plant)
     assert not lane.aborted and lane.metrics["cross_track_max_m"] < 0.2
