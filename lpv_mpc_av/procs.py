@@ -223,6 +223,22 @@ def python_module_cmd(module: str, *args: str) -> list[str]:
     return [sys.executable, "-m", module, *map(str, args)]
 
 
+_STARTED: list[tuple[int, ManagedProcess]] = []  # (serial, process) of the processes still running
+_SERIAL = [0]
+
+
+def started_count() -> int:
+    """How many processes :func:`start` has started in this interpreter (a mark for running_since)."""
+    return _SERIAL[0]
+
+
+def running_since(mark: int) -> list[ManagedProcess]:
+    """The processes :func:`start` started after ``mark`` (a :func:`started_count`) that are still
+    running: what a caller (a test, a benchmark) forgot to stop."""
+    _STARTED[:] = [(k, p) for k, p in _STARTED if p.popen.poll() is None]
+    return [p for k, p in _STARTED if k >= mark]
+
+
 def start(name: str, cmd: list[str], *, env: dict | None = None, log_dir: pathlib.Path | None = None,
           timeout_s: float = 600.0, cwd: str | None = None) -> ManagedProcess:
     """Start ``cmd`` with a hard deadline; stdout and stderr go to ``log_dir/name.log``."""
@@ -235,9 +251,12 @@ def start(name: str, cmd: list[str], *, env: dict | None = None, log_dir: pathli
         log_file = open(log_path, "w")
     popen = subprocess.Popen(cmd, env=env if env is not None else ros_env(), stdout=log_file,
                              stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=cwd)
-    return ManagedProcess(name=name, popen=popen, log_path=log_path,
-                          deadline=time.monotonic() + timeout_s,
+    proc = ManagedProcess(name=name, popen=popen, log_path=log_path, deadline=time.monotonic() + timeout_s,
                           _log_file=log_file if log_dir is not None else None)
+    _STARTED[:] = [(k, p) for k, p in _STARTED if p.popen.poll() is None]
+    _STARTED.append((_SERIAL[0], proc))
+    _SERIAL[0] += 1
+    return proc
 
 
 def stop_all(procs, grace_s: float = 5.0) -> dict[str, int]:

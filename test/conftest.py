@@ -7,6 +7,7 @@ import re
 import pytest
 
 import domains
+from process_net import no_process_outlives_its_module  # noqa: F401 - the autouse safety net
 from lpv_mpc_av import procs
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
