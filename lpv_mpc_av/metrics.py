@@ -81,6 +81,12 @@ def evaluate(t, states, inputs, reference, constraints, vehicle, *, step_s=None,
     vx, vy = states[:, 0], states[:, 1]
     viol["vx"] = float(max(0.0, np.max(c.vx_min - vx), np.max(vx - c.vx_max)))
     viol["vy"] = float(max(0.0, np.max(np.abs(vy) - c.vy_ratio * vx)))
+    if inputs.shape[0] > 1:  # commanded steering rate between consecutive periods
+        rate = np.diff(inputs[:, 0]) / np.diff(t[:inputs.shape[0]])
+        dt = np.diff(t[:inputs.shape[0]])
+        rate_rms, rate_sq = float(np.sqrt(np.mean(rate ** 2))), float(np.sum(rate ** 2 * dt))
+    else:
+        rate_rms = rate_sq = 0.0
     out = {
         "duration_s": float(t[-1] - t[0]),
         "steps": int(inputs.shape[0]),
@@ -92,6 +98,8 @@ def evaluate(t, states, inputs, reference, constraints, vehicle, *, step_s=None,
         "heading_rms_deg": float(np.degrees(np.sqrt(np.mean(e[:, 2] ** 2)))),
         "heading_max_deg": float(np.degrees(np.max(np.abs(e[:, 2])))),
         "speed_rms_mps": float(np.sqrt(np.mean(e[:, 0] ** 2))),
+        "steering_rate_rms_rad_s": rate_rms,
+        "steering_rate_sq_integral": rate_sq,  # integral of (d delta / dt)^2 dt [rad^2 / s]
         "max_violation": viol,
         "qp_failures": int(qp_failures),
         "fitness": fitness(t, states, ref),

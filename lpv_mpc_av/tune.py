@@ -60,6 +60,7 @@ class ClosedLoopFitness:
     plant: PlantConfig | None = None             # the simulated vehicle (None: the linear plant)
     plant_vehicle: VehicleParams | None = None   # the bicycle plants' parameters (None: the controller's)
     crosstrack_weight: float = 0.0               # cost += this x integral of |cross-track error| dt (0: the thesis's)
+    steering_rate_weight: float = 0.0            # cost += this x integral of (d delta / dt)^2 dt (0: the thesis's)
 
     def evaluate(self, x, all_metrics: bool = True) -> dict:
         """Fitness of one closed loop (and, with ``all_metrics``, every metric of lpv-mpc sim)."""
@@ -71,7 +72,7 @@ class ClosedLoopFitness:
         except ParameterError as exc:
             return {"fitness": INVALID_PENALTY, "reason": str(exc)}
         ref = make_reference(self.scenario, speed=self.speed)
-        all_metrics = all_metrics or self.crosstrack_weight > 0
+        all_metrics = all_metrics or self.crosstrack_weight > 0 or self.steering_rate_weight > 0
         r = simulate(ref, self.base.replace(weights=weights), duration=self.duration, abort_error_m=ABORT_ERROR_M,
                      compute_metrics=all_metrics, plant=self.plant, plant_vehicle=self.plant_vehicle)
         duration = float(ref.sim_time if self.duration is None else self.duration)
@@ -82,6 +83,8 @@ class ClosedLoopFitness:
         f = fit + QP_FAILURE_PENALTY * r.qp_failures
         if self.crosstrack_weight > 0:
             f += self.crosstrack_weight * r.metrics["cross_track_integral_m_s"]
+        if self.steering_rate_weight > 0:
+            f += self.steering_rate_weight * r.metrics["steering_rate_sq_integral"]
         if not math.isfinite(f):
             return {"fitness": DIVERGED_PENALTY * 2.0, "reason": "non-finite fitness", "metrics": r.metrics}
         return {"fitness": float(f), "metrics": r.metrics}
@@ -90,9 +93,9 @@ class ClosedLoopFitness:
         return self.evaluate(x, all_metrics=False)["fitness"]
 
 
-def check_crosstrack_weight(w: float) -> float:
+def check_cost_weight(w: float, option: str = "--crosstrack-weight") -> float:
     if not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0):
-        raise ParameterError(f"--crosstrack-weight must be a finite number >= 0, got {w}")
+        raise ParameterError(f"{option} must be a finite number >= 0, got {w}")
     return float(w)
 
 
@@ -115,6 +118,7 @@ class RobustFitness(PartedObjective):
     kappa: float = DEFAULT_KAPPA
     tail_fraction: float = DEFAULT_TAIL_FRACTION
     crosstrack_weight: float = 0.0
+    steering_rate_weight: float = 0.0
 
     def __post_init__(self):
         if not self.scenarios or not self.plants:
@@ -123,7 +127,8 @@ class RobustFitness(PartedObjective):
             raise ParameterError(f"--kappa must be a finite number >= 0, got {self.kappa}")
         if not (0.0 <= self.tail_fraction <= 1.0):
             raise ParameterError(f"--tail-fraction must be in [0, 1], got {self.tail_fraction}")
-        check_crosstrack_weight(self.crosstrack_weight)
+        check_cost_weight(self.crosstrack_weight)
+        check_cost_weight(self.steering_rate_weight, "--steering-rate-weight")
 
     @property
     def n_parts(self) -> int:
@@ -132,7 +137,8 @@ class RobustFitness(PartedObjective):
     def member(self, j: int) -> ClosedLoopFitness:
         s, p = self.scenarios[j // len(self.plants)], self.plants[j % len(self.plants)]
         return ClosedLoopFitness(s, self.base, duration=self.duration, speed=self.speed,
-                                 plant=None if p.is_default else p, crosstrack_weight=self.crosstrack_weight)
+                                 plant=None if p.is_default else p, crosstrack_weight=self.crosstrack_weight,
+                                 steering_rate_weight=self.steering_rate_weight)
 
     def evaluate_part(self, j: int, x) -> float:
         return self.member(j)(x)
@@ -176,6 +182,10 @@ def configure_parser(p):
     p.add_argument("--crosstrack-weight", type=float, default=0.0, metavar="W",
                    help="add W x the time integral of the cross-track error [m s] to every run's cost (default 0: "
                         "the thesis's fitness, which hardly sees the lateral error of a lane change)")
+    p.add_argument("--steering-rate-weight", type=float, default=0.0, metavar="W",
+                   help="add W x the time integral of the squared commanded steering rate [rad^2/s] to every run's "
+                        "cost (default 0): prices the chatter at the steering-rate limit that a vehicle answering "
+                        "harder than the model provokes")
     p.add_argument("--initial", metavar="WEIGHTS", action="append", default=[],
                    help="put a particle of the initial swarm at these weights (repeatable): 'preset' (the preset's "
                         "weights, config/controller.yaml's for --preset default), or as --weights; MATLAB's "
@@ -220,6 +230,8 @@ def tune(args, progress=True):
                "fitness": "thesis: sum of trapezoidal integrals of |state error|"}
     if objective.crosstrack_weight:  # absent at 0: old checkpoints resume
         problem["crosstrack_weight"] = objective.crosstrack_weight
+    if objective.steering_rate_weight:
+        problem["steering_rate_weight"] = objective.steering_rate_weight
     if robust:  # absent otherwise: old checkpoints resume
         problem["plants"] = [dataclasses.asdict(p) for p in objective.plants]
         problem["plants_spec"] = args.plants
@@ -341,6 +353,7 @@ def objective_of(args):
         plants = parse_ensemble(plants_spec).members if plants_spec else (plant,)
         objective = RobustFitness(tuple(scenarios), base, plants, duration=args.duration, speed=args.speed,
                                   crosstrack_weight=getattr(args, "crosstrack_weight", 0.0),
+                                  steering_rate_weight=getattr(args, "steering_rate_weight", 0.0),
                                   kappa=getattr(args, "kappa", DEFAULT_KAPPA),
                                   tail_fraction=getattr(args, "tail_fraction", DEFAULT_TAIL_FRACTION))
         return objective, preset, plant
@@ -348,5 +361,7 @@ def objective_of(args):
     plant, base, plant_vehicle = build_plant(args, base)
     objective = ClosedLoopFitness(args.scenario, base, duration=args.duration, speed=args.speed,
                                   plant=None if plant.is_default else plant, plant_vehicle=plant_vehicle,
-                                  crosstrack_weight=check_crosstrack_weight(getattr(args, "crosstrack_weight", 0.0)))
+                                  crosstrack_weight=check_cost_weight(getattr(args, "crosstrack_weight", 0.0)),
+                                  steering_rate_weight=check_cost_weight(
+                                      getattr(args, "steering_rate_weight", 0.0), "--steering-rate-weight"))
     return objective, preset, plant

@@ -268,9 +268,10 @@ def test_resume_refuses_another_ensemble(tmp_path, serial_run):
     assert rc == 2
 
 
-def test_crosstrack_weight_adds_the_integral_of_the_lateral_error(tmp_path, serial_run, capsys):
+def test_crosstrack_and_steering_rate_weights_add_their_integrals(tmp_path, serial_run, capsys):
     """--crosstrack-weight W: every run's cost is the thesis fitness + W x the trapezoidal integral of
-    the cross-track error, from the run's own states (computed here independently)."""
+    the cross-track error, from the run's own states (computed here independently);
+    --steering-rate-weight W2 adds W2 x the integral of the squared commanded steering rate."""
     from lpv_mpc_av import metrics as M
     from lpv_mpc_av.sim import simulate
     from lpv_mpc_av.tune import ClosedLoopFitness
@@ -291,10 +292,19 @@ def test_crosstrack_weight_adds_the_integral_of_the_lateral_error(tmp_path, seri
     weighted = dataclasses.replace(fit, crosstrack_weight=7.5)(x)
     assert plain == pytest.approx(r.metrics["fitness"], rel=1e-12)
     assert weighted == pytest.approx(plain + 7.5 * integral, rel=1e-9)
+    # --steering-rate-weight: + W x integral of the squared commanded steering rate
+    rate = np.diff(r.inputs[:, 0]) / 0.05
+    assert np.sum(rate ** 2) > 0
+    assert r.metrics["steering_rate_rms_rad_s"] == pytest.approx(np.sqrt(np.mean(rate ** 2)), rel=1e-9)
+    both = dataclasses.replace(fit, crosstrack_weight=7.5, steering_rate_weight=40.0)(x)
+    assert both == pytest.approx(weighted + 40.0 * np.sum(rate ** 2) * 0.05, rel=1e-9)
+    obj2, _, _ = objective_of(args_for(tmp_path, "--steering-rate-weight", "40"))
+    assert obj2.steering_rate_weight == 40.0 and obj2.member(0).steering_rate_weight == 40.0
     # refused when negative or not finite; part of the checkpoint: a resume with another weight is refused
     for bad in ("-1", "nan", "inf"):
-        with pytest.raises(ParameterError, match="--crosstrack-weight"):
-            objective_of(args_for(tmp_path, "--crosstrack-weight", bad))
+        for option in ("--crosstrack-weight", "--steering-rate-weight"):
+            with pytest.raises(ParameterError, match=option):
+                objective_of(args_for(tmp_path, option, bad))
     rc = cli.main(["tune", "--scenario", "parabola", "--plants", "linear;linear:servo=0.05", "--swarm", "3",
                    "--generations", "3", "--duration", "2", "--resume", str(serial_run[3]), "--no-progress",
                    "--workers", "1", "--crosstrack-weight", "2"])
