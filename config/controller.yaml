@@ -31,8 +31,8 @@
     # soft-constraint slack penalties and solver
     slack_weight: 100000.0
     osqp_scaling: 0
-    eps_abs: 1.0e-05
-    eps_rel: 1.0e-05
+    eps_abs: 1.0e-04           # OSQP tolerances (OSQP's default 1e-3): 1e-4 tracks as 1e-5 did (cross-track max
+    eps_rel: 1.0e-04           # equal to 4 decimals on every scenario) in 20-40 % fewer iterations: README "The step's tail"
     max_iter: 1500             # iteration cap: 1.5x the most a converging QP needed on the scenarios (1024)
     time_budget: 0.5           # real-time mode: per-step time budget, fraction of ts (OSQP time_limit; 0: none)
     osqp_check_termination: 8  # OSQP's default is 25; 8 measured fastest overall (bench/osqp_termination.py)

@@ -266,8 +266,8 @@ class MPCSettings:
     control_horizon: int = 15   # see README "Choosing the default horizon"; the thesis used 10 / 10
     slack_weight: float = 1e5
     osqp_scaling: int = 0
-    eps_abs: float = 1e-5
-    eps_rel: float = 1e-5
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
     max_iter: int = 1500        # 1.5x the most any converging QP of the scenarios needed (1024): see docs/bad_input.md
     osqp_check_termination: int = 8  # OSQP's default is 25; 8 measured fastest (bench/osqp_termination.py)
     osqp_rho: float = 0.005     # OSQP's default is 0.1; 0.005 with the cap measured best (README "The step's tail")

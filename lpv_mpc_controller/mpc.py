@@ -652,15 +652,16 @@ class MPC:
 
     def _finish(self, z, info, u_prev, t0, iters, solve_s, update_s, n_qp):
         """The result of a step from the QP solution z: solved, solved inaccurate, or (time budget or
-        iteration cap exhausted) the last iterate clipped to the hard limits; the fallback plan
-        when the QP failed or its solution is not finite."""
+        iteration cap exhausted) the last iterate; each clipped to the hard limits (increments and
+        steering angle); the fallback plan when the QP failed or its solution is not finite."""
         cls = _CLASS_OF.get(info.status_val, FALLBACK)
         if cls is BUDGET and (z is None or (info.iter < MIN_ITERATE_ITERS and info.status_val == _TIME_LIMIT)):
             return self._fallback(info, u_prev, t0, iters, solve_s, update_s, n_qp, BUDGET)
-        if cls is BUDGET:
-            z = np.array(z)
-            np.clip(z[:self.nd], -1.0, 1.0, out=z[:self.nd])  # |du| <= du_max (hard)
         if cls is not FALLBACK and z is not None:
+            # the hard limits hold exactly, not only to OSQP's tolerance (eps_abs on the scaled
+            # increments) nor only for a converged QP: |du| <= du_max and |delta| <= delta_max
+            z = np.array(z)
+            np.clip(z[:self.nd], -1.0, 1.0, out=z[:self.nd])
             out = np.empty(self._nout)  # du | u_plan | x_pred | |slack|, the arrays of this result
             if self.compiled:
                 ok = kernels.finish(self.ws.f, self.ws.i, z, u_prev, out)
@@ -671,9 +672,8 @@ class MPC:
                 self.prev_du = du = out[:nd].reshape(self.Nc, 2)
                 self.prev_u_plan = u_plan = out[nd:nd + 2 * N].reshape(N, 2)
                 self.prev_x_pred = x_pred = out[nd + 2 * N:-3].reshape(N + 1, 6)
-                if cls is BUDGET:  # the steering rows of an unconverged iterate: clip (hard limit)
-                    dm = self.c.delta_max
-                    np.clip(u_plan[:, 0], -dm, dm, out=u_plan[:, 0])
+                dm = self.c.delta_max
+                np.clip(u_plan[:, 0], -dm, dm, out=u_plan[:, 0])
                 self.counts[cls] += 1
                 return MPCResult(u_plan[0].copy(), du, u_plan, x_pred, info.status, True, iters, solve_s,
                                  time.perf_counter() - t0, n_qp, update_s, self.c, out[-3:], cls)

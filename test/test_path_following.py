@@ -247,7 +247,7 @@ def test_replanning_every_second_keeps_the_command_within_the_rate_limits():
     print(f"replanning: {state['paths']} paths, max |d delta| {du[:, 0].max():.5f} (limit {c.ddelta_max:.5f}), "
           f"max |d a| {du[:, 1].max():.4f} (limit {c.daccel_max})")
     assert core.paths.replans == state["paths"] == steps // 20
-    # hard limits in the QP: they hold to OSQP's tolerance (eps_abs 1e-5 on scaled increments)
+    # hard limits in the QP: they hold to OSQP's tolerance (eps_abs 1e-4 on scaled increments)
     assert np.all(du[:, 0] <= c.ddelta_max * (1 + 1e-4)) and np.all(du[:, 1] <= c.daccel_max * (1 + 1e-4))
     sat = np.mean(du[:, 0] > 0.99 * c.ddelta_max)
     ct = cross_track(states[:, 4:6], dense)
