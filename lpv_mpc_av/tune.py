@@ -93,6 +93,31 @@ class ClosedLoopFitness:
         return self.evaluate(x, all_metrics=False)["fitness"]
 
 
+def pso_bounds(specs) -> tuple[list, list]:
+    """The PSO bounds: the thesis's (Table 4.2) with ``--bounds NAME=LO..HI`` overrides, NAME one of
+    NAMES (``q_Vx`` ... ``r_a``), 0 <= LO < HI finite."""
+    lo, hi = list(LOWER), list(UPPER)
+    seen = set()
+    for spec in specs or []:
+        name, sep, rng = str(spec).partition("=")
+        a, sep2, b = rng.partition("..")
+        name = name.strip()
+        if not sep or not sep2 or name not in NAMES:
+            raise ParameterError(f"--bounds {spec!r}: expected NAME=LOW..HIGH with NAME one of {', '.join(NAMES)}")
+        if name in seen:
+            raise ParameterError(f"--bounds: {name} given twice")
+        seen.add(name)
+        try:
+            a, b = float(a), float(b)
+        except ValueError:
+            raise ParameterError(f"--bounds {spec!r}: LOW and HIGH must be numbers") from None
+        if not (math.isfinite(a) and math.isfinite(b) and 0.0 <= a < b):
+            raise ParameterError(f"--bounds {spec!r}: need finite 0 <= LOW < HIGH")
+        k = NAMES.index(name)
+        lo[k], hi[k] = a, b
+    return lo, hi
+
+
 def check_cost_weight(w: float, option: str = "--crosstrack-weight") -> float:
     if not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0):
         raise ParameterError(f"{option} must be a finite number >= 0, got {w}")
@@ -186,6 +211,10 @@ def configure_parser(p):
                    help="add W x the time integral of the squared commanded steering rate [rad^2/s] to every run's "
                         "cost (default 0): prices the chatter at the steering-rate limit that a vehicle answering "
                         "harder than the model provokes")
+    p.add_argument("--bounds", metavar="NAME=LOW..HIGH", action="append", default=[],
+                   help=f"replace the thesis's PSO bounds of one weight (repeatable; names {', '.join(NAMES)}), "
+                        "e.g. r_delta=0..3000: on a vehicle answering harder than the model, a steering-increment "
+                        "weight far above the thesis's bound of 1 is what stops the chatter (docs/tuning.md)")
     p.add_argument("--initial", metavar="WEIGHTS", action="append", default=[],
                    help="put a particle of the initial swarm at these weights (repeatable): 'preset' (the preset's "
                         "weights, config/controller.yaml's for --preset default), or as --weights; MATLAB's "
@@ -242,11 +271,14 @@ def tune(args, progress=True):
     elif not plant.is_default or objective.plant_vehicle is not None:
         problem["plant"] = plant_fingerprint(plant)
         problem["vehicle_from_plant"] = objective.plant_vehicle is not None
+    lower, upper = pso_bounds(getattr(args, "bounds", None))
+    if (lower, upper) != (LOWER, UPPER):  # absent with the thesis's bounds: old checkpoints resume
+        problem["bounds"] = {"lower": lower, "upper": upper}
     initial = initial_swarm(args, base)
     options = {"initial_swarm": initial} if initial else {}
     t0 = time.perf_counter()
     with make_evaluator(args.workers, args.dask) as ev:
-        result = run_pso(objective, LOWER, UPPER, swarm_size=args.swarm, max_iterations=args.generations - 1,
+        result = run_pso(objective, lower, upper, swarm_size=args.swarm, max_iterations=args.generations - 1,
                          seed=args.seed, evaluator=ev, out_dir=out, resume=args.resume is not None,
                          overwrite=args.overwrite, names=NAMES, progress=progress, problem=problem, **options)
     best = Weights.from_vector(result.x)
@@ -302,9 +334,10 @@ def initial_swarm(args, base: ControllerConfig) -> list:
     for spec in getattr(args, "initial", None) or []:
         w = base.weights if spec == "preset" else load_weights(spec, scenarios_of(args)[0])
         v = w.vector()
-        bad = [n for n, x, lo, hi in zip(NAMES, v, LOWER, UPPER) if not lo <= x <= hi]
+        lower, upper = pso_bounds(getattr(args, "bounds", None))
+        bad = [n for n, x, lo, hi in zip(NAMES, v, lower, upper) if not lo <= x <= hi]
         if bad:
-            raise ParameterError(f"--initial {spec}: {', '.join(bad)} outside the PSO bounds {LOWER}..{UPPER}")
+            raise ParameterError(f"--initial {spec}: {', '.join(bad)} outside the PSO bounds {lower}..{upper}")
         rows.append([float(x) for x in v])
     if len(rows) > args.swarm:
         raise ParameterError(f"--initial: {len(rows)} points but --swarm {args.swarm}")

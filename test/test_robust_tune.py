@@ -311,6 +311,39 @@ def test_crosstrack_and_steering_rate_weights_add_their_integrals(tmp_path, seri
     assert rc == 2 and "different problem (differs in: problem)" in capsys.readouterr().err
 
 
+def test_bounds_replace_the_thesis_bounds_of_one_weight(tmp_path):
+    from lpv_mpc_av.tune import initial_swarm, pso_bounds
+    lo, hi = pso_bounds(["r_delta=0..3000", "q_Y=1..20"])
+    k, j = 6, 5
+    assert (lo[k], hi[k], lo[j], hi[j]) == (0.0, 3000.0, 1.0, 20.0)
+    assert [v for i, v in enumerate(hi) if i not in (k, j)] == [v for i, v in enumerate(UPPER) if i not in (k, j)]
+    assert pso_bounds([]) == (LOWER, UPPER)
+    for bad, match in [("r_x=0..1", "NAME=LOW..HIGH"), ("r_delta=0-1", "NAME=LOW..HIGH"), ("r_delta=a..1", "numbers"),
+                       ("r_delta=2..1", "0 <= LOW < HIGH"), ("r_delta=-1..1", "0 <= LOW < HIGH"),
+                       ("r_delta=0..inf", "finite")]:
+        with pytest.raises(ParameterError, match=match):
+            pso_bounds([bad])
+    with pytest.raises(ParameterError, match="twice"):
+        pso_bounds(["r_delta=0..2", "r_delta=0..3"])
+    # an initial particle outside the thesis's bounds is taken inside the widened ones
+    f = _write_w(tmp_path, np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1000.0, 1.0]))
+    with pytest.raises(ParameterError, match="r_delta outside the PSO bounds"):
+        initial_swarm(args_for(tmp_path, "--initial", str(f)), None)
+    assert initial_swarm(args_for(tmp_path, "--initial", str(f), "--bounds", "r_delta=0..3000"), None)[0][6] == 1000.0
+
+
+def test_a_tune_stays_inside_widened_bounds_and_resume_checks_them(tmp_path):
+    out = tmp_path / "wide"
+    res, best, *_ = tune(args_for(out, "--workers", "1", "--bounds", "r_delta=500..3000"), progress=False)
+    assert 500.0 <= best.r[0] <= 3000.0
+    ck = json.loads((out / "state.json").read_text())
+    assert ck["fingerprint"]["problem"]["bounds"]["upper"][6] == 3000.0
+    rc = cli.main(["tune", "--scenario", "parabola", "--plants", "linear;linear:servo=0.05", "--swarm", "3",
+                   "--generations", "3", "--duration", "2", "--resume", str(out), "--no-progress", "--workers", "1",
+                   "--bounds", "r_delta=0..3000"])
+    assert rc == 2
+
+
 def _write_w(tmp_path, x):
     from lpv_mpc_av.params import Weights
     from lpv_mpc_av.tune import weights_yaml
