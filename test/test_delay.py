@@ -112,7 +112,9 @@ def _slow_odometry_loop(scenario: str, every: int, predict: bool) -> dict:
     controller has only the last (older) state. ``predict``: it predicts that state to the tick
     (the real-time node's behaviour); otherwise the last command is held (what the node did before)."""
     ref = make_reference(scenario)
-    cfg = P.default_controller_config()
+    # the shipped horizon with the thesis's ramp weights (r_delta 0.297, not the shipped 1000): the
+    # tighter loop, in which a command held over a missing state shows
+    cfg = P.default_controller_config().replace(weights=P.THESIS_WEIGHTS["ramp"])
     ts_ns = cfg.mpc.ts_ns
     wp, steps = reference_waypoints(ref, ref.sim_time, ts_ns, cfg.mpc.horizon)
     plant = Plant(cfg.vehicle, ref.initial_state(), substeps=4)
@@ -134,7 +136,7 @@ def _slow_odometry_loop(scenario: str, every: int, predict: bool) -> dict:
 
 
 def test_odometry_at_half_the_control_rate_is_predicted_to_the_tick():
-    """U-shape, shipped default: odometry every second period. Holding the command between
+    """U-shape, shipped horizon, thesis ramp weights: odometry every second period. Holding the command between
     states loses the U-turn; predicting the older state to the tick with the commands sent
     tracks about as the full-rate loop does (0.0102 m)."""
     nominal = _slow_odometry_loop("u_shape", 1, True)["cross_track_max_m"]

@@ -5,6 +5,7 @@ import argparse
 import dataclasses
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -385,9 +386,12 @@ def test_shipped_robust_weights_load_by_name():
     path = config_path("weights/robust.yaml")
     w = load_weights("robust")
     assert w == load_weights(str(path))
-    assert np.all(w.vector() >= LOWER) and np.all(w.vector() <= UPPER)  # a PSO result: inside its bounds
     text = path.read_text()
     assert "--plants" in text and "robust" in text  # the file says how it was made
+    # a PSO result: inside the bounds its command names
+    from lpv_mpc_av.tune import pso_bounds
+    lo, hi = pso_bounds(re.findall(r"--bounds (\S+)", text))
+    assert np.all(w.vector() >= lo) and np.all(w.vector() <= hi)
     with pytest.raises(ParameterError, match="shipped weights name"):
         load_weights("no_such_weights")
 
