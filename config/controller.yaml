@@ -10,12 +10,13 @@
     horizon: 30               # prediction horizon Np [steps] (read-only); 1.5 s preview, see README
     control_horizon: 15       # control horizon Nc [steps] (read-only)
     discretisation: euler     # prediction over one step: euler (thesis) | rk4 | zoh (exact); docs/prediction.md (read-only)
-    # cost weights: the thesis's ramp PSO result with the steering-increment weight raised from
-    # 0.297 to 1000 (outside the thesis's PSO bound of 1): on a vehicle that answers its steering
-    # harder than this model, 0.297 chatters at the steering-rate limit (docs/robust.md); the
-    # thesis's own weights: --weights ramp. Change at run time with `ros2 param set`.
-    q_diag: [32.74, 0.065, 0.863, 0.00417, 48.736, 26.912]   # Vx, Vy, psi, psidot, X, Y
-    r_diag: [1000.0, 0.846]                                    # d delta, d a
+    # cost weights: the robust PSO optimum (config/weights/robust.yaml, docs/tuning.md), tuned on an
+    # ensemble of plants this model does not describe (CommonRoad cars, other mass and tyres, a
+    # steering servo and delay): no chatter and within 0.5 m on every CommonRoad car with this SUV
+    # model; on its own model it tracks less tightly than the thesis's weights (lane change 0.28 m
+    # instead of 0.10 m: --weights ramp). Change at run time with `ros2 param set`.
+    q_diag: [11.0021, 7.264, 6.4252, 8.4641, 32.9885, 35.6077]   # Vx, Vy, psi, psidot, X, Y
+    r_diag: [3000.0, 7.5608]                  # d delta, d a
     terminal_weight: 1.0
     # constraints (thesis Table 4.1)
     delta_max: 0.5235987755982988     # pi/6 rad

@@ -190,10 +190,10 @@ def _number_list(name: str, value, names: tuple, what: str) -> tuple:
 @dataclass(frozen=True)
 class Weights:
     """Diagonal cost weights: Q on the six state errors, R on the two input increments. The default
-    is config/controller.yaml's: the thesis's ramp weights with r_delta 1000 instead of 0.297
-    (docs/robust.md: no chatter on a vehicle that answers harder than the model)."""
-    q: tuple = (32.74, 0.065, 0.863, 0.00417, 48.736, 26.912)
-    r: tuple = (1000.0, 0.846)
+    is config/controller.yaml's: the robust PSO weights (config/weights/robust.yaml rounded to 4
+    decimals; docs/tuning.md); the thesis's weights: THESIS_WEIGHTS."""
+    q: tuple = (11.0021, 7.264, 6.4252, 8.4641, 32.9885, 35.6077)
+    r: tuple = (3000.0, 7.5608)
 
     def __post_init__(self):
         q = _number_list("q_diag", self.q, Q_NAMES, "Vx, Vy, psi, psidot, X, Y")
