@@ -258,7 +258,8 @@ def main():
     print(f"# {lines[0]} ({len(todo)} run now on {args.workers} workers in {wall:.0f} s)")
     print("\n".join(lines[1:]), flush=True)
     if args.readme:
-        write_readme(pathlib.Path(__file__).resolve().parents[1] / "README.md", lines, " ".join(sys.argv[1:]))
+        argv = re.sub(r"\s*--(results|workers)[ =]\S+|\s*--readme", "", " ".join(sys.argv[1:])).strip()
+        write_readme(pathlib.Path(__file__).resolve().parents[1] / "README.md", lines, argv)
     slow = max(results, key=lambda r: r["wall_s"])
     print(f"\nslowest run: {slow['plant']} / {slow['scenario']}: {slow['wall_s']:.1f} s")
 
@@ -271,7 +272,8 @@ def write_readme(readme: pathlib.Path, lines, argv: str) -> None:
     text = readme.read_text()
     if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
         sys.exit(f"bench/robustness.py: {readme} needs one {BEGIN} ... {END} block for --readme")
-    body = (f"{BEGIN}\n`python bench/robustness.py {argv}` ({lines[0]}; cross-track error):\n\n"
+    body = (f"{BEGIN}\n`python bench/robustness.py {argv}` ({lines[0]}; cross-track error; the p99 step is the "
+            "wall clock of a worker sharing the machine):\n\n"
             + "\n".join(lines[1:]) + f"\n{END}")
     readme.write_text(re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _m: body, text, flags=re.S))
     print(f"wrote the table into {readme}", file=sys.stderr)

@@ -81,7 +81,9 @@ def test_bad_delay_refused():
 def _delayed_loop(scenario: str, plant_delay_s: float, compensate: bool) -> dict:
     """The closed loop of lpv_mpc_av.sim with a plant that applies each command plant_delay_s late."""
     ref = make_reference(scenario)
-    cfg = P.default_controller_config()
+    # the shipped horizon with the thesis's ramp weights: the tight loop a 0.1 s delay breaks (the robust
+    # default's slow steering tolerates it: 0.22 m uncompensated)
+    cfg = P.default_controller_config().replace(weights=P.THESIS_WEIGHTS["ramp"])
     cfg = cfg.replace(mpc=dataclasses.replace(cfg.mpc, actuation_delay=plant_delay_s if compensate else 0.0))
     ts_ns = cfg.mpc.ts_ns
     wp, steps = reference_waypoints(ref, ref.sim_time, ts_ns, cfg.mpc.horizon)
@@ -98,7 +100,7 @@ def _delayed_loop(scenario: str, plant_delay_s: float, compensate: bool) -> dict
 
 
 def test_compensation_tracks_a_delayed_plant_as_well_as_no_delay():
-    """Lane change (ISO-style double lane change, 15 m/s), shipped default, plant 0.1 s late:
+    """Lane change (ISO-style double lane change, 15 m/s), shipped horizon, thesis ramp weights, plant 0.1 s late:
     uncompensated 1.18 m cross-track max; compensated 0.0975 m, the undelayed loop's figure."""
     nominal = _delayed_loop("lane_change", 0.0, False)["cross_track_max_m"]
     late = _delayed_loop("lane_change", 0.1, False)["cross_track_max_m"]

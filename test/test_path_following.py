@@ -402,7 +402,9 @@ def test_kinematic_odometry_is_completed(fields):
         return m
 
     def run(mode):
-        cfg = fig8_cfg(15.0).replace(odometry_twist=mode)
+        # the thesis's ramp weights: the tight loop that a yaw rate taken as 0 throws off (the robust
+        # default's slow steering shrugs it off: 0.24 m)
+        cfg = fig8_cfg(15.0).replace(odometry_twist=mode, weights=P.THESIS_WEIGHTS["ramp"])
         wp = ref.planned(cfg).untimed_waypoints()
         steps = int(ref.planned(cfg).sim_time / 0.05)
         try:

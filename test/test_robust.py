@@ -123,8 +123,10 @@ def test_a_steady_mismatch_gives_no_steady_error_with_the_disturbance_estimate(m
     0.02) leaves a clear steady along-track error without the estimator, none with it; so does a
     constant yaw moment (1 rad/s^2 of yaw acceleration: road camber, a pulling brake) across the track.
     With a 0.1 s actuation delay and a 0.05 s servo (plant and controller) the estimate works through
-    the delay compensation."""
-    cfg = P.default_controller_config()
+    the delay compensation. With the thesis's ramp weights: the robust default's Vy and yaw-rate
+    weights (7.3, 8.5 against 0.065, 0.004) penalise the sideslip the car needs against a yaw
+    moment, which leaves 0.077 m of the 0.256 m (docs/robust.md)."""
+    cfg = P.default_controller_config().replace(weights=P.THESIS_WEIGHTS["ramp"])
     ref = Straight()
     err = {}
     for g in (0.0, 0.5):
