@@ -323,7 +323,7 @@ class PlantNode(Node):
         C.set_stamp(msg.stamp, self.origin_ns)
         self.start_pub.publish(msg)
         self.get_logger().info(
-            f"started: t0 = {self.origin_ns / NS_PER_S:.9f} s (published on {self.resolve_topic_name(START)}) "
+            f"started: t0 = {self.origin_ns // NS_PER_S}.{self.origin_ns % NS_PER_S:09d} s (published on {self.resolve_topic_name(START)}) "
             f"after holding {self.t_wall0 - self.t_up:.2f} s for the first command")
 
     def log_waiting(self, what: str) -> None:

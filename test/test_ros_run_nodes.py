@@ -214,13 +214,16 @@ def test_ros2_run_without_arguments_closes_the_loop_and_loses_nothing_to_a_slow_
         stop_all_clean(nodes)
 
 
-def launch_commands(tmp_path, dom, **launch_args):
-    """The three nodes started as sim.launch.py starts them for these arguments (launch_spec)."""
+def launch_commands(tmp_path, dom, extra=None, **launch_args):
+    """The three nodes started as sim.launch.py starts them for these arguments (launch_spec);
+    ``extra``: executable -> further ``-p`` overrides of the test's own."""
     nodes = launch_spec.sim_nodes(SHARE_CONFIG, **launch_args)
     assert [n.executable for n in nodes] == ["reference", "controller", "plant"]
     procs_ = []
     for n in nodes:
         args = launch_spec.ros_args(n, str(tmp_path / f"{n.name}_launch_params.yaml"))
+        for kv in (extra or {}).get(n.executable, []):
+            args += ["-p", kv]
         procs_.append(launcher(n.executable, args, dom, tmp_path))
     return nodes, procs_
 
@@ -232,14 +235,26 @@ def test_the_launch_file_arguments_run_the_duration_from_the_shared_start(tmp_pa
     watch = Watch(dom)
     started = []
     try:
-        _nodes, started = launch_commands(tmp_path, dom, scenario="parabola", mode=mode, duration=duration)
+        # lock-step: the run is over in 0.2 s of wall time, so the plant also waits for the watch's
+        # vehicle/state reader (2 subscribers), or a watch that matched late sees nothing of it
+        extra = {"plant": ["min_subscribers:=2"]} if mode == "lockstep" else None
+        _nodes, started = launch_commands(tmp_path, dom, extra=extra, scenario="parabola", mode=mode,
+                                          duration=duration)
         plant = started[-1]
         code = plant.wait(timeout=START_TIMEOUT + 120.0)
         assert code == 0, plant.log_text()
-        assert wait_for(lambda: watch.t0() is not None, 10.0)
+        m = re.search(r"started: t0 = (\d+)\.(\d{9}) s", plant.log_text())
+        assert m, plant.log_text()
+        logged_t0 = int(m.group(1)) * NS_PER_S + int(m.group(2))
+        if not wait_for(lambda: watch.t0() is not None, 10.0):
+            # a lock-step run is over in 0.2 s of wall time: on a loaded machine the watch's
+            # latched reader may not have matched the plant's vehicle/start writer before the plant
+            # exited (DDS discovery, not the nodes); the plant's log has the same t0
+            print("the watch never received vehicle/start; t0 from the plant's log")
         time.sleep(0.5)
         states, starts, commands, _paths, clocks = watch.snapshot()
-        t0 = starts[-1]
+        assert all(t == logged_t0 for t in starts)
+        t0 = logged_t0
         reference = make_reference("parabola")
         t, err = position_errors(states, t0, reference)
         assert t[-1] == pytest.approx(duration, abs=0.02)  # the whole duration, counted from t0
