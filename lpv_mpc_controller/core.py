@@ -125,6 +125,18 @@ class ControllerCore:
         self.mpc.set_disturbance(None)
         return Command(u=self.u_prev.copy(), level=level, message=reason, safe=True, counts=self.counts())
 
+    def _disturbed_vy_reference(self, ref, d_r: float):
+        """The horizon reference with the lateral velocity the car needs against the estimated
+        yaw-acceleration disturbance d_r: at the reference's speed and yaw rate, the tyre forces
+        must also produce -Iz d_r of yaw moment with no net lateral force, i.e. a rear-axle force
+        Iz d_r / L, i.e. a sideslip Vy = -Iz d_r Vx / (L Cr) (the model's linear rear tyre). With
+        the thesis's reference Vy = 0 the cost would hold that sideslip against the position error
+        and leave a steady offset (0.077 m of 0.256 m with the shipped weights, docs/robust.md)."""
+        p = self.cfg.vehicle
+        ref = np.array(ref, dtype=float)
+        ref[:, 1] = (-p.inertia_z * d_r / ((p.lf + p.lr) * p.cornering_rear)) * ref[:, 0]
+        return ref
+
     def _update_disturbance(self, t_ns: int, x) -> None:
         """d <- d + g (x - x_pred) / dt on the Vx', Vy', yaw-rate' rows, x_pred: the last accepted state
         predicted to t_ns (model + d, commands as applied); skipped after a gap or outside the domain."""
@@ -261,6 +273,8 @@ class ControllerCore:
         servo0 = self.delay.servo_at(t_plan) if self.delay.servo_tau > 0.0 else None
         if dist is not None:
             self.mpc.set_disturbance(dist)
+            if dist[2] != 0.0:
+                ref = self._disturbed_vy_reference(ref, dist[2])
         res = self.mpc.step(x, self.u_prev, ref, servo0)
         if not math.isfinite(res.u[0] + res.u[1]):  # never reached in the tests; never a NaN out
             self.mpc.reset()

@@ -117,16 +117,20 @@ def test_applied_plan_is_the_servo_mean_over_each_step():
     assert MPC(cfg, compiled=False).applied_plan(cmds, 0.0) is cmds  # servo off: the commands
 
 
-@pytest.mark.parametrize("mismatch", ["rolling_resistance", "rolling_resistance_delay_servo", "yaw_moment"])
+@pytest.mark.parametrize("mismatch", ["rolling_resistance", "rolling_resistance_delay_servo", "yaw_moment",
+                                      "yaw_moment_shipped_weights"])
 def test_a_steady_mismatch_gives_no_steady_error_with_the_disturbance_estimate(mismatch):
     """On a steady straight at 15 m/s: a plant with 5x the model's rolling resistance (mu 0.1 against
     0.02) leaves a clear steady along-track error without the estimator, none with it; so does a
     constant yaw moment (1 rad/s^2 of yaw acceleration: road camber, a pulling brake) across the track.
     With a 0.1 s actuation delay and a 0.05 s servo (plant and controller) the estimate works through
-    the delay compensation. With the thesis's ramp weights: the robust default's Vy and yaw-rate
-    weights (7.3, 8.5 against 0.065, 0.004) penalise the sideslip the car needs against a yaw
-    moment, which leaves 0.077 m of the 0.256 m (docs/robust.md)."""
-    cfg = P.default_controller_config().replace(weights=P.THESIS_WEIGHTS["ramp"])
+    the delay compensation. With the thesis's ramp weights, and for the yaw moment also with the
+    shipped (robust) weights, whose Vy weight (7.3 against 0.065) would hold the sideslip the car
+    needs against the moment if the reference kept Vy = 0 (0.077 m of 0.256 m before the Vy
+    reference followed the estimate: ControllerCore._disturbed_vy_reference)."""
+    cfg = P.default_controller_config()
+    if not mismatch.endswith("shipped_weights"):
+        cfg = cfg.replace(weights=P.THESIS_WEIGHTS["ramp"])
     ref = Straight()
     err = {}
     for g in (0.0, 0.5):
@@ -196,3 +200,27 @@ def test_identified_servo_and_delay_are_written_as_the_controllers_own(tmp_path)
     path = write_params(fit, tmp_path / "v.yaml")
     cfg = P.controller_config_from_params(P.load_ros_params(path, "controller"))
     assert cfg.mpc.servo_tau == pytest.approx(0.043) and cfg.mpc.actuation_delay == pytest.approx(0.05)
+
+
+def test_the_vy_reference_follows_the_yaw_disturbance_to_a_steady_state():
+    """ControllerCore._disturbed_vy_reference: at the reference's Vx (straight, r = 0) the sideslip
+    it asks, with the steering that cancels the net lateral force, balances the yaw disturbance:
+    Vy' = 0 and psidot' = 0 in the model plus d (to the small-angle cos delta)."""
+    from lpv_mpc_controller import model
+    cfg = P.default_controller_config().replace(mpc=dataclasses.replace(P.default_controller_config().mpc,
+                                                                       disturbance_gain=0.5))
+    core = ControllerCore(cfg)
+    v = cfg.vehicle
+    ref = np.zeros((5, 6))
+    ref[:, 0] = np.linspace(10.0, 20.0, 5)
+    for d_r in (1.0, -0.4):
+        out = core._disturbed_vy_reference(ref, d_r)
+        assert np.array_equal(out[:, [0, 2, 3, 4, 5]], ref[:, [0, 2, 3, 4, 5]]) and not np.shares_memory(out, ref)
+        for vx, vy in out[:, :2]:
+            fyr = -v.cornering_rear * vy / vx
+            delta = -fyr / v.cornering_front + vy / vx       # Fyf = -Fyr: no net lateral force
+            P_ = (v.mass, v.inertia_z, v.cornering_front, v.cornering_rear, v.lf, v.lr, 0.0)
+            f = model.rhs(vx, vy, 0.0, 0.0, delta, 0.0, P_)
+            tol = 2.0 * (1.0 - np.cos(delta)) * abs(d_r) + 1e-12  # the model has cos(delta) on Fyf
+            assert abs(f[3] + d_r) < tol and abs(f[1]) < tol
+    assert np.all(core._disturbed_vy_reference(ref, 0.0)[:, 1] == 0.0)
