@@ -266,7 +266,11 @@ def test_the_launch_file_arguments_run_the_duration_from_the_shared_start(tmp_pa
             print(f"vehicle/start reached the reference {late.group(1)} s after t0; max position error "
                   f"{err.max():.3f} m (not judged)")
         else:
-            assert err.max() < 0.5, f"max position error {err.max():.3f} m"
+            # real time on a loaded machine: a stalled period leaves an along-track offset that the
+            # robust default weights take seconds to win back (0.74 m once in CI, 0.028 m quiet);
+            # 1 m as in the no-arguments test. Lock-step is deterministic (0.027 m offline).
+            limit = 1.0 if mode == "realtime" else 0.1
+            assert err.max() < limit, f"max position error {err.max():.3f} m"
         if mode == "lockstep":
             assert t0 % NS_PER_S == 0 and abs(t0 - time.time_ns()) < 3600 * NS_PER_S
             stamps = sorted({s for s, _ in states})
