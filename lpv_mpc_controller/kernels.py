@@ -434,9 +434,22 @@ def assemble(ws, wi, x0, u_prev, ref, warm):
 
 
 @_jit
+def _clip1(v, lim):
+    """v clipped to [-lim, lim]; a NaN stays NaN (the caller's finiteness check sees it)."""
+    if v > lim:
+        return lim
+    if v < -lim:
+        return -lim
+    return v
+
+
+@_jit
 def finish(ws, wi, z, u_prev, out):
     """out = du (Nc, 2) | u_plan (Np, 2) | x_pred (Np + 1, 6) | |slack| (3), from z = (w, s).
 
+    The hard limits hold exactly, not only to OSQP's tolerance (eps_abs on the scaled increments)
+    nor only for a converged QP: the increments are taken with |w| <= 1 (the prediction too) and
+    the planned steering with |delta| <= delta_max. z itself is not changed.
     Returns False when any of them is not finite (the caller then uses its fallback plan)."""
     N, Nc, nz, m, nP, nA, r_delta, b = _dims(wi)
     nd = 2 * Nc
@@ -444,21 +457,21 @@ def finish(ws, wi, z, u_prev, out):
     xf = ws[o[F_XF]:o[F_XF + 1]].reshape((N + 1, 6))
     Gs = ws[o[F_GS]:o[F_GS + 1]].reshape((N, 6, nd))
     dscale = ws[o[F_DSCALE]:o[F_DSCALE + 1]]
+    dmax = ws[o[F_LIM] + 5]
     io = _ioff(wi)
     hold = wi[io[I_HOLD]:io[I_HOLD + 1]]
     du = out[:nd]
     u_plan = out[nd:nd + 2 * N]
     x_pred = out[nd + 2 * N:nd + 2 * N + 6 * (N + 1)]
     slack = out[nd + 2 * N + 6 * (N + 1):]
-    for j in range(Nc):
-        du[2 * j] = z[2 * j] * dscale[2 * j]
-        du[2 * j + 1] = z[2 * j + 1] * dscale[2 * j + 1]
+    for j in range(nd):
+        du[j] = _clip1(z[j], 1.0) * dscale[j]
     c0, c1 = u_prev[0], u_prev[1]
     for i in range(N):  # u_i = u_prev + sum of du_0..du_hold[i], hold[i] = min(i, Nc - 1)
         if i == 0 or hold[i] != hold[i - 1]:
             c0 += du[2 * hold[i]]
             c1 += du[2 * hold[i] + 1]
-        u_plan[2 * i] = c0
+        u_plan[2 * i] = _clip1(c0, dmax)
         u_plan[2 * i + 1] = c1
     for j in range(6):
         x_pred[j] = xf[0, j]
@@ -467,7 +480,7 @@ def finish(ws, wi, z, u_prev, out):
         for r in range(6):
             s = xf[i + 1, r]
             for a in range(nc):
-                s += Gs[i, r, a] * z[a]
+                s += Gs[i, r, a] * _clip1(z[a], 1.0)
             x_pred[6 * (i + 1) + r] = s
     for k in range(nz - nd):
         slack[k] = abs(z[nd + k])

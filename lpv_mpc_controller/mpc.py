@@ -658,10 +658,7 @@ class MPC:
         if cls is BUDGET and (z is None or (info.iter < MIN_ITERATE_ITERS and info.status_val == _TIME_LIMIT)):
             return self._fallback(info, u_prev, t0, iters, solve_s, update_s, n_qp, BUDGET)
         if cls is not FALLBACK and z is not None:
-            # the hard limits hold exactly, not only to OSQP's tolerance (eps_abs on the scaled
-            # increments) nor only for a converged QP: |du| <= du_max and |delta| <= delta_max
-            z = np.array(z)
-            np.clip(z[:self.nd], -1.0, 1.0, out=z[:self.nd])
+            # finish clips the plan to the hard limits (|du| <= du_max, |delta| <= delta_max)
             out = np.empty(self._nout)  # du | u_plan | x_pred | |slack|, the arrays of this result
             if self.compiled:
                 ok = kernels.finish(self.ws.f, self.ws.i, z, u_prev, out)
@@ -672,8 +669,6 @@ class MPC:
                 self.prev_du = du = out[:nd].reshape(self.Nc, 2)
                 self.prev_u_plan = u_plan = out[nd:nd + 2 * N].reshape(N, 2)
                 self.prev_x_pred = x_pred = out[nd + 2 * N:-3].reshape(N + 1, 6)
-                dm = self.c.delta_max
-                np.clip(u_plan[:, 0], -dm, dm, out=u_plan[:, 0])
                 self.counts[cls] += 1
                 return MPCResult(u_plan[0].copy(), du, u_plan, x_pred, info.status, True, iters, solve_s,
                                  time.perf_counter() - t0, n_qp, update_s, self.c, out[-3:], cls)
@@ -682,11 +677,14 @@ class MPC:
     def _finish_numpy(self, z, u_prev, out) -> bool:
         """Reference implementation of kernels.finish: the plan from z into out; False when not finite."""
         N, Nc, nd = self.N, self.Nc, self.nd
-        out[:nd] = z[:nd] * self.dscale
-        out[nd:nd + 2 * N] = (u_prev + np.cumsum(out[:nd].reshape(Nc, 2), axis=0)[self._hold]).ravel()
+        w = np.clip(z[:nd], -1.0, 1.0)  # the hard limits, as kernels.finish holds them
+        out[:nd] = w * self.dscale
+        u_plan = (u_prev + np.cumsum(out[:nd].reshape(Nc, 2), axis=0)[self._hold])
+        np.clip(u_plan[:, 0], -self.c.delta_max, self.c.delta_max, out=u_plan[:, 0])
+        out[nd:nd + 2 * N] = u_plan.ravel()
         xp = out[nd + 2 * N:-3].reshape(N + 1, 6)
         xp[:] = self.xf
-        xp[1:] += (self.Gs.reshape(6 * N, nd) @ z[:nd]).reshape(N, 6)
+        xp[1:] += (self.Gs.reshape(6 * N, nd) @ w).reshape(N, 6)
         np.abs(z[nd:], out=out[-3:])
         return math.isfinite(out.sum())
 
