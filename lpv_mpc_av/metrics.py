@@ -54,6 +54,25 @@ def fitness(t: np.ndarray, states: np.ndarray, ref: np.ndarray) -> float:
     return float(np.sum(np.trapezoid(e, t, axis=0)))
 
 
+def reference_path(reference, t_end: float) -> np.ndarray:
+    """The reference's geometric path (M, 2), sampled every 0.01 s up to max(its end, t_end)."""
+    t_path_end = max(reference.t_end, float(t_end))
+    n = max(2, int(t_path_end / 0.01) + 1)
+    s = reference.sample(np.linspace(0.0, t_path_end, n))
+    return np.column_stack([s.x, s.y])
+
+
+def steering_rate(t, inputs) -> tuple[float, float]:
+    """(RMS, integral of the square dt) of the commanded steering rate between consecutive
+    periods; inputs (N, 2) applied from t[:N]."""
+    n = np.asarray(inputs).shape[0]
+    if n < 2:
+        return 0.0, 0.0
+    dt = np.diff(np.asarray(t, dtype=float)[:n])
+    rate = np.diff(np.asarray(inputs, dtype=float)[:, 0]) / dt
+    return float(np.sqrt(np.mean(rate ** 2))), float(np.sum(rate ** 2 * dt))
+
+
 def evaluate(t, states, inputs, reference, constraints, vehicle, *, step_s=None, qp_failures=0,
              path=None) -> dict:
     """Metrics of a run: t (N+1,), states (N+1, 6), inputs (N, 2) applied on [t_k, t_k+1)."""
@@ -63,10 +82,7 @@ def evaluate(t, states, inputs, reference, constraints, vehicle, *, step_s=None,
     ref = reference_states(reference, t)
     e = state_errors(states, ref)
     if path is None:
-        t_path_end = max(reference.t_end, float(t[-1]))
-        n = max(2, int(t_path_end / 0.01) + 1)
-        s = reference.sample(np.linspace(0.0, t_path_end, n))
-        path = np.column_stack([s.x, s.y])
+        path = reference_path(reference, t[-1])
     ct = cross_track(states[:, 4:6], path)
     pos = np.hypot(e[:, 4], e[:, 5])
     c = constraints
@@ -81,12 +97,7 @@ def evaluate(t, states, inputs, reference, constraints, vehicle, *, step_s=None,
     vx, vy = states[:, 0], states[:, 1]
     viol["vx"] = float(max(0.0, np.max(c.vx_min - vx), np.max(vx - c.vx_max)))
     viol["vy"] = float(max(0.0, np.max(np.abs(vy) - c.vy_ratio * vx)))
-    if inputs.shape[0] > 1:  # commanded steering rate between consecutive periods
-        rate = np.diff(inputs[:, 0]) / np.diff(t[:inputs.shape[0]])
-        dt = np.diff(t[:inputs.shape[0]])
-        rate_rms, rate_sq = float(np.sqrt(np.mean(rate ** 2))), float(np.sum(rate ** 2 * dt))
-    else:
-        rate_rms = rate_sq = 0.0
+    rate_rms, rate_sq = steering_rate(t, inputs)
     out = {
         "duration_s": float(t[-1] - t[0]),
         "steps": int(inputs.shape[0]),

@@ -235,7 +235,7 @@ def started_count() -> int:
 def running_since(mark: int) -> list[ManagedProcess]:
     """The processes :func:`start` started after ``mark`` (a :func:`started_count`) that are still
     running: what a caller (a test, a benchmark) forgot to stop."""
-    _STARTED[:] = [(k, p) for k, p in _STARTED if p.popen.poll() is None]
+    _STARTED[:] = [(k, p) for k, p in _STARTED if p.popen.poll() is None]  # forget the ended ones
     return [p for k, p in _STARTED if k >= mark]
 
 
@@ -253,7 +253,7 @@ def start(name: str, cmd: list[str], *, env: dict | None = None, log_dir: pathli
                              stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=cwd)
     proc = ManagedProcess(name=name, popen=popen, log_path=log_path, deadline=time.monotonic() + timeout_s,
                           _log_file=log_file if log_dir is not None else None)
-    _STARTED[:] = [(k, p) for k, p in _STARTED if p.popen.poll() is None]
+    running_since(0)  # the list holds running processes only
     _STARTED.append((_SERIAL[0], proc))
     _SERIAL[0] += 1
     return proc

@@ -62,6 +62,10 @@ class ClosedLoopFitness:
     crosstrack_weight: float = 0.0               # cost += this x integral of |cross-track error| dt (0: the thesis's)
     steering_rate_weight: float = 0.0            # cost += this x integral of (d delta / dt)^2 dt (0: the thesis's)
 
+    def __post_init__(self):
+        check_cost_weight(self.crosstrack_weight)
+        check_cost_weight(self.steering_rate_weight, "--steering-rate-weight")
+
     def evaluate(self, x, all_metrics: bool = True) -> dict:
         """Fitness of one closed loop (and, with ``all_metrics``, every metric of lpv-mpc sim)."""
         from lpv_mpc_av import metrics as M
@@ -72,7 +76,6 @@ class ClosedLoopFitness:
         except ParameterError as exc:
             return {"fitness": INVALID_PENALTY, "reason": str(exc)}
         ref = make_reference(self.scenario, speed=self.speed)
-        all_metrics = all_metrics or self.crosstrack_weight > 0 or self.steering_rate_weight > 0
         r = simulate(ref, self.base.replace(weights=weights), duration=self.duration, abort_error_m=ABORT_ERROR_M,
                      compute_metrics=all_metrics, plant=self.plant, plant_vehicle=self.plant_vehicle)
         duration = float(ref.sim_time if self.duration is None else self.duration)
@@ -81,10 +84,12 @@ class ClosedLoopFitness:
             return {"fitness": DIVERGED_PENALTY * (2.0 - done), "reason": r.aborted, "metrics": r.metrics}
         fit = r.metrics["fitness"] if all_metrics else M.fitness(r.t, r.states, M.reference_states(ref, r.t))
         f = fit + QP_FAILURE_PENALTY * r.qp_failures
-        if self.crosstrack_weight > 0:
-            f += self.crosstrack_weight * r.metrics["cross_track_integral_m_s"]
+        if self.crosstrack_weight > 0:  # only what the cost needs when the metrics are not computed
+            ct = (r.metrics["cross_track_integral_m_s"] if all_metrics else float(np.trapezoid(
+                M.cross_track(r.states[:, 4:6], M.reference_path(ref, r.t[-1])), r.t)))
+            f += self.crosstrack_weight * ct
         if self.steering_rate_weight > 0:
-            f += self.steering_rate_weight * r.metrics["steering_rate_sq_integral"]
+            f += self.steering_rate_weight * M.steering_rate(r.t, r.inputs)[1]
         if not math.isfinite(f):
             return {"fitness": DIVERGED_PENALTY * 2.0, "reason": "non-finite fitness", "metrics": r.metrics}
         return {"fitness": float(f), "metrics": r.metrics}
@@ -331,10 +336,10 @@ def initial_swarm(args, base: ControllerConfig) -> list:
     """The --initial weight vectors (inside the PSO bounds), as lists."""
     from lpv_mpc_av.params import load_weights
     rows = []
+    lower, upper = pso_bounds(getattr(args, "bounds", None))
     for spec in getattr(args, "initial", None) or []:
         w = base.weights if spec == "preset" else load_weights(spec, scenarios_of(args)[0])
         v = w.vector()
-        lower, upper = pso_bounds(getattr(args, "bounds", None))
         bad = [n for n, x, lo, hi in zip(NAMES, v, lower, upper) if not lo <= x <= hi]
         if bad:
             raise ParameterError(f"--initial {spec}: {', '.join(bad)} outside the PSO bounds {lower}..{upper}")
@@ -394,7 +399,6 @@ def objective_of(args):
     plant, base, plant_vehicle = build_plant(args, base)
     objective = ClosedLoopFitness(args.scenario, base, duration=args.duration, speed=args.speed,
                                   plant=None if plant.is_default else plant, plant_vehicle=plant_vehicle,
-                                  crosstrack_weight=check_cost_weight(getattr(args, "crosstrack_weight", 0.0)),
-                                  steering_rate_weight=check_cost_weight(
-                                      getattr(args, "steering_rate_weight", 0.0), "--steering-rate-weight"))
+                                  crosstrack_weight=getattr(args, "crosstrack_weight", 0.0),
+                                  steering_rate_weight=getattr(args, "steering_rate_weight", 0.0))
     return objective, preset, plant
