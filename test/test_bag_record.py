@@ -18,19 +18,21 @@ from lpv_mpc_av.bag.synthetic import command_values, odom_values
 from lpv_mpc_av.bag.tools import validate_bag
 from lpv_mpc_av.msg_math import wire_yaw
 
+import domains
 from test_bag_support import ROOT, last_json_with, start, udp_only_profile, udp_socket_lines, wait_for_text
 
 RATE = 200.0
 
 
-def _recorder(out, log_dir, *extra, name="recorder", profile=None):
-    p = start(name, "lpv_mpc_av.bag.recorder_node", "--output", out, *extra, log_dir=log_dir, profile=profile)
+def _recorder(out, log_dir, *extra, name="recorder", profile=None, domain_id=None):
+    p = start(name, "lpv_mpc_av.bag.recorder_node", "--output", out, *extra, log_dir=log_dir, profile=profile,
+              domain_id=domain_id)
     assert wait_for_text(p, "recording to", 20), p.log_text()
     return p
 
 
-def _publisher(log_dir, *extra, name="synthetic", profile=None):
-    return start(name, "lpv_mpc_av.bag.synthetic", *extra, log_dir=log_dir, profile=profile)
+def _publisher(log_dir, *extra, name="synthetic", profile=None, domain_id=None):
+    return start(name, "lpv_mpc_av.bag.synthetic", *extra, log_dir=log_dir, profile=profile, domain_id=domain_id)
 
 
 def test_sixty_sim_seconds_at_200hz_nothing_lost(tmp_path):
@@ -163,12 +165,14 @@ def test_topics_parameter_selects_what_is_recorded(tmp_path):
     bag = tmp_path / "some"
     # UDP only: twice in CI (after the SIGKILL test, in the same domain) these two never discovered
     # each other over the shared-memory transport; the selection is what this test is about
-    udp = udp_only_profile(tmp_path)
+    # and a domain of its own: UDP-only, once more (Jazzy, loaded) they did not discover each other
+    # in the session's domain, where the SIGKILL test's participant had died
+    udp, dom = udp_only_profile(tmp_path), domains.domain(19)
     rec = _recorder(bag, tmp_path, "--topics", "/vehicle/state", "/reference/full_path",
-                    "/not/published", profile=udp)
+                    "/not/published", profile=udp, domain_id=dom)
     try:
         pub = _publisher(tmp_path, "--rate", RATE, "--sim-duration", 1, "--speed", 1,
-                         "--wait-topics", "/vehicle/state", "--wait-subscribers", 60, profile=udp)
+                         "--wait-topics", "/vehicle/state", "--wait-subscribers", 60, profile=udp, domain_id=dom)
         info = last_json_with(pub, "published", timeout=120)
         assert "recording /vehicle/state" in rec.log_text(), ("the recorder never saw the publisher", rec.log_text())
         assert info["acked"], "the recorder did not acknowledge every sample within the publisher's --ack-timeout"

@@ -12,9 +12,9 @@ from waits import patient
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
-def env() -> dict:
-    """Loopback DDS profile + the session's ROS domain (from conftest)."""
-    e = procs.ros_env(int(os.environ["ROS_DOMAIN_ID"]))
+def env(domain_id: int | None = None) -> dict:
+    """Loopback DDS profile + the session's ROS domain (from conftest), or ``domain_id``."""
+    e = procs.ros_env(int(os.environ["ROS_DOMAIN_ID"]) if domain_id is None else domain_id)
     e["PYTHONPATH"] = str(ROOT) + (os.pathsep + e["PYTHONPATH"] if e.get("PYTHONPATH") else "")
     assert e["FASTDDS_DEFAULT_PROFILES_FILE"].endswith("fastdds_loopback.xml")
     assert e["RMW_IMPLEMENTATION"] == "rmw_fastrtps_cpp"
@@ -34,8 +34,9 @@ def udp_only_profile(directory) -> pathlib.Path:
     return path
 
 
-def start(name: str, module: str, *args, log_dir, timeout_s: float = 90.0, profile=None) -> procs.ManagedProcess:
-    e = env()
+def start(name: str, module: str, *args, log_dir, timeout_s: float = 90.0, profile=None,
+          domain_id: int | None = None) -> procs.ManagedProcess:
+    e = env(domain_id)
     if profile is not None:
         procs.dds_profile_env(e, profile)
     return procs.start(name, procs.python_module_cmd(module, *args), env=e, log_dir=log_dir,
