@@ -57,16 +57,15 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Header
 
 from av_plant_sim.plants import make_plant
-from av_plant_sim.vehicle import PlantDomainError
-from lpv_mpc_av.commands import command_reader, command_type_spec
-from lpv_mpc_av import params as P
-from lpv_mpc_av import ros_conv as C
-from lpv_mpc_av.bag.topics import START
-from lpv_mpc_av.msg_math import NS_PER_S
-from lpv_mpc_av.ros_params import (EXIT_OK, EXIT_RUN_FAILED, ConfigError, Spec, declare, node_main,
+from av_plant_sim.vehicle import DEFAULT_SUBSTEPS, PlantDomainError
+from av_foundation.ros.commands import command_reader, command_type_spec
+from av_foundation import params as P
+from av_foundation.ros import conv as C
+from av_foundation.ros.topics import START
+from av_foundation.msg_math import NS_PER_S
+from av_foundation.ros.params import (EXIT_OK, EXIT_RUN_FAILED, ConfigError, Spec, declare, node_main,
                                    vehicle_specs)
-from lpv_mpc_av.sim import DEFAULT_SUBSTEPS
-from reference_publisher.references import ReferenceError, make_reference
+from av_foundation.references import ReferenceError, make_reference
 
 NODE_NAME = "plant"
 MODES = ("realtime", "lockstep")

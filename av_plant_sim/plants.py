@@ -1,6 +1,6 @@
 """Plants beyond the controller's own model, behind one interface (:class:`vehicle.PlantBase`).
 
-:func:`make_plant` builds the plant a :class:`lpv_mpc_av.params.PlantConfig` names:
+:func:`make_plant` builds the plant a :class:`av_foundation.params.PlantConfig` names:
 
 - ``linear``: the controller's own model (:class:`vehicle.Plant`, compiled RK4); with a servo it
   becomes :class:`BicyclePlant` (the same equations, one more state);
@@ -8,7 +8,7 @@
   Fy = D sin(C atan(B alpha - E (B alpha - atan(B alpha)))), D = friction * static axle load,
   B = cornering stiffness / (C D) unless given: small slip angles give the linear plant's forces
   exactly, the tyres saturate at D. Same slip angles (alpha_f = delta - (Vy + lf r) / Vx,
-  alpha_r = -(Vy - lr r) / Vx) and rigid-body equations (:func:`lpv_mpc_controller.model.body`)
+  alpha_r = -(Vy - lr r) / Vx) and rigid-body equations (:func:`av_foundation.model.body`)
   as the linear model, so the two differ only in their tyres;
 - ``cr-st``, ``cr-std``, ``cr-mb``: :class:`CommonRoadPlant`, the CommonRoad single-track,
   single-track drift and multi-body models of PyPI ``commonroad-vehicle-models`` (called, not
@@ -46,8 +46,8 @@ import math
 import numpy as np
 
 from av_plant_sim.vehicle import Plant, PlantBase, PlantDomainError
-from lpv_mpc_av.params import COMMONROAD_MODELS, COMMONROAD_SETS, ParameterError, PlantConfig, VehicleParams
-from lpv_mpc_controller import model
+from av_foundation.params import COMMONROAD_MODELS, COMMONROAD_SETS, ParameterError, PlantConfig, VehicleParams
+from av_foundation import model
 
 __all__ = ["make_plant", "BicyclePlant", "CommonRoadPlant", "DelayedPlant", "OdePlant", "PlantDomainError",
            "commonroad_parameters", "equivalent_vehicle", "default_substeps", "scaled_vehicle"]
@@ -59,11 +59,11 @@ SUBSTEP_SPAN = 0.05
 # RK4 substeps per 0.05 s step when the configuration says 0 (measured against 64 substeps over
 # 10 s of tracking-like inputs: ST 1e-5 m, STD 3e-5 m, MB 1e-3 m; STD and MB are stiff: their
 # wheel-speed and tyre dynamics need h <= 3 ms, with 8 substeps STD is 0.4-1 m off)
-DEFAULT_SUBSTEPS = {"cr-st": 8, "cr-std": 16, "cr-mb": 16}
+COMMONROAD_SUBSTEPS = {"cr-st": 8, "cr-std": 16, "cr-mb": 16}
 
 
 def default_substeps(cfg: PlantConfig, caller: int = 4) -> int:
-    return cfg.substeps or DEFAULT_SUBSTEPS.get(cfg.model, caller)
+    return cfg.substeps or COMMONROAD_SUBSTEPS.get(cfg.model, caller)
 
 
 class OdePlant(PlantBase):
@@ -350,7 +350,7 @@ def make_plant(cfg: PlantConfig | None, vehicle: VehicleParams, x0, *, substeps:
                vx_min_domain: float = 0.5) -> PlantBase:
     """The plant ``cfg`` names (None: the linear plant), at our state x0. ``vehicle``: the bicycle's
     parameters (linear, pacejka); ``substeps``: the caller's RK4 substeps, used when ``cfg.substeps``
-    is 0 for the bicycles (the CommonRoad models have their own defaults, :data:`DEFAULT_SUBSTEPS`)."""
+    is 0 for the bicycles (the CommonRoad models have their own defaults, :data:`COMMONROAD_SUBSTEPS`)."""
     cfg = cfg or PlantConfig()
     n = default_substeps(cfg, substeps)
     vehicle = scaled_vehicle(cfg, vehicle)

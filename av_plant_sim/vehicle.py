@@ -14,27 +14,14 @@ import math
 
 import numpy as np
 
-from lpv_mpc_av.params import VehicleParams
-from lpv_mpc_controller import model
+from av_foundation import model
+from av_foundation.params import VehicleParams
+
+DEFAULT_SUBSTEPS = 4  # RK4 substeps per integration step of the bicycle plants
 
 
 class PlantDomainError(RuntimeError):
     """The state left the model's domain (Vx too small, or non-finite)."""
-
-
-def rhs(x, u, p: VehicleParams) -> tuple:
-    """Continuous dynamics f(x, u) of SPEC.md (:func:`lpv_mpc_controller.model.rhs`), as plain floats."""
-    return model.rhs(float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(u[0]), float(u[1]),
-                     model.params_tuple(p))
-
-
-def rk4_step(x, u, dt: float, p: VehicleParams, substeps: int = 1) -> tuple:
-    """Integrate ``substeps`` classical RK4 steps of size dt/substeps with u held (ZOH).
-
-    :func:`lpv_mpc_controller.model.rk4`, compiled where numba is present (the closed loop calls
-    it 2,800 times per U-shape run)."""
-    return model.rk4(float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]), float(x[5]),
-                     float(u[0]), float(u[1]), float(dt), int(substeps), model.params_tuple(p))
 
 
 class PlantBase:
@@ -80,7 +67,7 @@ class PlantBase:
 
 class Plant(PlantBase):
     """The controller's own model as the plant: the linear-tyre bicycle, compiled RK4
-    (:func:`lpv_mpc_controller.model.rk4`); holds the state and advances it one period at a time."""
+    (:func:`av_foundation.model.rk4`); holds the state and advances it one period at a time."""
     name = "linear"
 
     def __init__(self, vehicle: VehicleParams, x0, *, substeps: int = 4, vx_min_domain: float = 0.5):

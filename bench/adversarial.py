@@ -24,9 +24,9 @@ import time
 
 import numpy as np
 
-from lpv_mpc_av.params import default_controller_config
+from av_foundation.params import default_controller_config
 from lpv_mpc_av.sim import simulate
-from reference_publisher.references import make_reference
+from av_foundation.references import make_reference
 
 FIG8_ACCEL = 3.2  # [m/s^2] peak |dv/dt| of the figure-eight's speed profile
 

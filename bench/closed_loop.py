@@ -4,9 +4,9 @@ import time
 
 import numpy as np
 
-from lpv_mpc_av.params import default_controller_config, thesis_preset
+from av_foundation.params import default_controller_config, thesis_preset
 from lpv_mpc_av.sim import simulate
-from reference_publisher.references import make_reference
+from av_foundation.references import make_reference
 
 
 def main():

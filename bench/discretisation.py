@@ -23,9 +23,9 @@ import platform
 
 import numpy as np
 
-from lpv_mpc_av.params import default_controller_config, load_weights
+from av_foundation.params import default_controller_config, load_weights
 from lpv_mpc_av.sim import simulate
-from reference_publisher.references import make_reference
+from av_foundation.references import make_reference
 
 
 def config(controller, disc, weights, scenario):

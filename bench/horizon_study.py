@@ -4,9 +4,9 @@ Prints cross-track max per scenario; the shipped default (config/controller.yaml
 Usage: python bench/horizon_study.py [--controllers lpv,nmpc]"""
 import argparse
 
-from lpv_mpc_av.params import THESIS_WEIGHTS, ControllerConfig, MPCSettings
+from av_foundation.params import THESIS_WEIGHTS, ControllerConfig, MPCSettings
 from lpv_mpc_av.sim import simulate
-from reference_publisher.references import make_reference
+from av_foundation.references import make_reference
 
 GRID = [(10, 10), (20, 10), (20, 20), (30, 10), (30, 15), (30, 30), (40, 10), (40, 20)]
 SCENARIOS = ("lane_change", "ramp", "parabola", "u_shape")

@@ -21,11 +21,11 @@ import math
 
 import numpy as np
 
-from lpv_mpc_av import params as P
+from av_foundation import params as P
 from lpv_mpc_av.sim import reference_waypoints, simulate, simulate_disturbed
 from lpv_mpc_controller import core as C
 from lpv_mpc_controller.core import ControllerCore
-from reference_publisher.references import Reference, ReferenceSample
+from av_foundation.references import Reference, ReferenceSample
 
 LAST = 100  # the last 5 s at Ts = 0.05 s
 
@@ -64,7 +64,7 @@ def noisy_lane_change(cfg, seed=0):
     """(cross-track max, steering-rate RMS) on the own plant with noisy measured states."""
     from av_plant_sim.plants import make_plant
     from lpv_mpc_av.metrics import cross_track
-    from reference_publisher.references import make_reference
+    from av_foundation.references import make_reference
     ref = make_reference("lane_change")
     wp, steps = reference_waypoints(ref, ref.sim_time, cfg.mpc.ts_ns, cfg.mpc.horizon)
     plant = make_plant(P.PlantConfig(), cfg.vehicle, ref.initial_state())

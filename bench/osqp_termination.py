@@ -13,9 +13,9 @@ import dataclasses
 
 import numpy as np
 
-from lpv_mpc_av.params import default_controller_config, thesis_preset
+from av_foundation.params import default_controller_config, thesis_preset
 from lpv_mpc_av.sim import simulate
-from reference_publisher.references import double_lane_change, make_reference
+from av_foundation.references import double_lane_change, make_reference
 
 RUNS = [("thesis", "ramp"), ("thesis", "parabola"), ("thesis", "u_shape"),
         ("default", "ramp"), ("default", "parabola"), ("default", "u_shape"), ("default", "lane_change")]

@@ -11,7 +11,7 @@ import time
 import numpy as np
 
 from lpv_mpc_av.parallel import ProcessPoolEvaluator, SerialEvaluator
-from lpv_mpc_av.params import THESIS_WEIGHTS, thesis_preset
+from av_foundation.params import THESIS_WEIGHTS, thesis_preset
 from lpv_mpc_av.tune import LOWER, UPPER, ClosedLoopFitness
 
 

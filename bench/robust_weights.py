@@ -17,7 +17,7 @@ import os
 
 def case(args):
     scenario, plant, weights_name, duration = args
-    from lpv_mpc_av.params import default_controller_config, load_weights
+    from av_foundation.params import default_controller_config, load_weights
     from lpv_mpc_av.tune import ClosedLoopFitness
     cfg = default_controller_config().replace(formulation="lpv")
     w = cfg.weights if weights_name == "default" else load_weights(weights_name, scenario)

@@ -46,7 +46,7 @@ OPTIONAL = ("dlc_untimed",)  # the same double lane change untimed (a planner's 
 
 
 def make_scenario(name):
-    from reference_publisher.references import UntimedPath, make_reference
+    from av_foundation.references import UntimedPath, make_reference
     if name == "dlc_untimed":
         xs = np.linspace(0.0, 200.0, 801)
         z1 = 2.4 / 25.0 * (xs - 45.0) - 1.2
@@ -60,7 +60,7 @@ PLANTS = ("linear", "linear-servo-delay", "pacejka-dry", "pacejka-snow", "cr-st"
 
 
 def plant_cases(names):
-    from lpv_mpc_av.params import COMMONROAD_SETS, plant_config
+    from av_foundation.params import COMMONROAD_SETS, plant_config
     out = []
     for name in names:
         if name == "linear":
@@ -114,9 +114,9 @@ def identified(plant):
         import dataclasses
         from av_plant_sim.plants import equivalent_vehicle
         from lpv_mpc_av.identify import Dataset, fit
-        from lpv_mpc_av.params import default_controller_config
+        from av_foundation.params import default_controller_config
         from lpv_mpc_av.sim import simulate
-        from reference_publisher.references import make_reference
+        from av_foundation.references import make_reference
         cfg = default_controller_config()
         g = equivalent_vehicle(plant, cfg.vehicle)
         base = dataclasses.replace(cfg.vehicle, mass=g.mass, lf=g.lf, lr=g.lr, mu=g.mu)
@@ -130,7 +130,7 @@ def identified(plant):
 
 def case_weights(spec, scenario, cfg):
     """The Weights of ``--weights`` entry ``spec`` for this scenario (``preset``: cfg's own)."""
-    from lpv_mpc_av.params import default_controller_config, load_weights
+    from av_foundation.params import default_controller_config, load_weights
     if spec == "preset":
         return cfg.weights
     if spec == "thesis":
@@ -147,7 +147,7 @@ def run_case(case):
     preset = opts.pop("preset", "auto")
     import dataclasses
     from av_plant_sim.plants import equivalent_vehicle
-    from lpv_mpc_av.params import default_controller_config, thesis_preset
+    from av_foundation.params import default_controller_config, thesis_preset
     from lpv_mpc_av.sim import simulate
     thesis = preset == "thesis" or (preset == "auto" and scenario in ("ramp", "parabola", "u_shape"))
     cfg = thesis_preset(scenario if scenario in ("ramp", "parabola", "u_shape") else "ramp", "lpv") if thesis else \

@@ -21,7 +21,7 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from lpv_mpc_av import params as P  # noqa: E402
+from av_foundation import params as P  # noqa: E402
 from lpv_mpc_av import ros_run  # noqa: E402
 
 
@@ -41,7 +41,6 @@ def main(argv=None) -> int:
     prof_dir = out_root / "profiles"
     if args.profile:
         prof_dir.mkdir(parents=True, exist_ok=True)
-        orig = ros_run.procs.python_module_cmd
 
         def profiled(module, *a):
             name = module.split(".")[0]

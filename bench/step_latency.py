@@ -34,9 +34,9 @@ import time
 
 import numpy as np
 
-from lpv_mpc_av.params import CONTROLLERS, default_controller_config, thesis_preset
+from av_foundation.params import CONTROLLERS, default_controller_config, thesis_preset
 from lpv_mpc_av.sim import simulate
-from reference_publisher.references import double_lane_change, make_reference
+from av_foundation.references import double_lane_change, make_reference
 
 
 def parse_horizon(spec):
@@ -65,7 +65,7 @@ def run_cell(ref, cfg, duration):
     """One closed loop; per step: the MPC step, the whole period, the reference sampling [s],
     OSQP's iterations, solve and update time."""
     from lpv_mpc_controller import core as core_mod
-    from reference_publisher.path_following import PathFollower
+    from lpv_mpc_controller.path_following import PathFollower
     from lpv_mpc_controller.mpc import MPC
     rec = {k: [] for k in ("step", "period", "ref", "iter", "solve", "update", "nqp", "step_cpu", "period_cpu")}
     ref_t = [0.0]

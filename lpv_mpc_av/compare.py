@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import sys
 
-from lpv_mpc_av.params import CONTROLLERS, ParameterError
+from av_foundation.params import CONTROLLERS, ParameterError
 from lpv_mpc_av.sim_cli import add_config_arguments, add_plant_arguments, build_config, build_plant
-from reference_publisher.references import ReferenceError, make_reference
+from av_foundation.references import ReferenceError, make_reference
 
 COLUMNS = [("cross_track_rms_m", "cross-track RMS [m]", "{:.4f}"), ("cross_track_max_m", "cross-track max [m]", "{:.4f}"),
            ("position_max_m", "position max [m]", "{:.3f}"), ("heading_rms_deg", "heading RMS [deg]", "{:.3f}"),

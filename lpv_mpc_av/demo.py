@@ -29,7 +29,7 @@ def configure_parser(p):
 
 def run(args) -> int:
     from lpv_mpc_av import report
-    from lpv_mpc_av.params import thesis_preset
+    from av_foundation.params import thesis_preset
     from lpv_mpc_av.ros_run import RunError, run_closed_loop
     out = pathlib.Path(args.out)
     marker = out / MARKER

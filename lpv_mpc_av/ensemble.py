@@ -1,6 +1,6 @@
 """Plant ensembles for robust tuning (``lpv-mpc tune --plants SPEC``): parsing, sampling, validation.
 
-An ensemble is a list of :class:`~lpv_mpc_av.params.PlantConfig`, each a plant the controller
+An ensemble is a list of :class:`~av_foundation.params.PlantConfig`, each a plant the controller
 does not know (its own model stays the configured one). SPEC is either a YAML file or a compact
 string of groups separated by ``;``::
 
@@ -45,8 +45,8 @@ import pathlib
 
 import numpy as np
 
-from lpv_mpc_av.params import (COMMONROAD_MODELS, COMMONROAD_SET_NAMES, PACEJKA_SURFACES, PLANT_KEYS, PLANT_MODELS,
-                               PLANT_RANGES, ParameterError, PlantConfig, _read_yaml, plant_config)
+from av_foundation.params import (COMMONROAD_MODELS, COMMONROAD_SET_NAMES, PACEJKA_SURFACES, PLANT_KEYS, PLANT_MODELS,
+                               PLANT_RANGES, ParameterError, _read_yaml, plant_config)
 
 __all__ = ["Ensemble", "parse_ensemble", "latin_hypercube", "ALIASES", "DEFAULT_SAMPLES"]
 

@@ -30,8 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from av_plant_sim.vehicle import rk4_step
-from lpv_mpc_av.params import ParameterError, VehicleParams
+from av_foundation.model import rk4_step
+from av_foundation.params import ParameterError, VehicleParams
 
 FIT_STATES = (1, 3)            # Vy, yaw rate: the states the tyre and inertia parameters drive
 STATE_NAMES = ("Vx", "Vy", "psi", "psidot", "X", "Y")
@@ -257,7 +257,7 @@ def configure_parser(p):
 def run(args) -> int:
     import sys
     from lpv_mpc_av.bag.errors import BagError
-    from lpv_mpc_av.params import config_path, controller_config_from_params, load_ros_params
+    from av_foundation.params import config_path, controller_config_from_params, load_ros_params
     from lpv_mpc_av.report import ReportError
     try:
         base_params = load_ros_params(config_path("controller.yaml"), "controller")

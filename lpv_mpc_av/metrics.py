@@ -10,7 +10,7 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-from av_plant_sim.vehicle import rhs
+from av_foundation.model import dynamics
 
 STATE_NAMES = ("Vx", "Vy", "psi", "psidot", "X", "Y")
 
@@ -92,7 +92,7 @@ def evaluate(t, states, inputs, reference, constraints, vehicle, *, step_s=None,
         viol["delta"] = float(max(0.0, np.max(np.abs(delta)) - c.delta_max))
         viol["ddelta"] = float(max(0.0, np.max(np.abs(np.diff(delta, prepend=delta[0]))) - c.ddelta_max))
         viol["daccel"] = float(max(0.0, np.max(np.abs(np.diff(acc, prepend=acc[0]))) - c.daccel_max))
-        vxdot = np.array([rhs(states[k], inputs[k], vehicle)[0] for k in range(inputs.shape[0])])
+        vxdot = np.array([dynamics(states[k], inputs[k], vehicle)[0] for k in range(inputs.shape[0])])
         viol["accel"] = float(max(0.0, np.max(vxdot) - c.accel_max, np.max(c.accel_min - vxdot)))
     vx, vy = states[:, 0], states[:, 1]
     viol["vx"] = float(max(0.0, np.max(c.vx_min - vx), np.max(vx - c.vx_max)))

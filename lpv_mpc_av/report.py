@@ -18,7 +18,7 @@ import sys
 
 import numpy as np
 
-from lpv_mpc_av.params import Constraints, VehicleParams
+from av_foundation.params import Constraints, VehicleParams
 
 
 class ReportError(RuntimeError):
@@ -44,8 +44,8 @@ def _scenario_of(run) -> str | None:
 
 
 def _reference_from_full_path(run):
-    from reference_publisher.references import SplinePath
-    from lpv_mpc_av.bag import topics as T
+    from av_foundation.references import SplinePath
+    from av_foundation.ros import topics as T
     items = run.messages.get(T.FULL_PATH) or []
     if not items:
         raise ReportError(f"{run.path}: no reference: give --scenario (the bag has no /reference/full_path)")
@@ -90,7 +90,7 @@ def analyse(bag_dirs, scenario=None, labels=None):
     from lpv_mpc_av import metrics as M
     from lpv_mpc_av.bag.reader import load_run
     from lpv_mpc_av.bag.errors import BagError
-    from reference_publisher.references import ReferenceError, make_reference
+    from av_foundation.references import ReferenceError, make_reference
     runs, reference = [], None
     for i, bag in enumerate(bag_dirs):
         try:

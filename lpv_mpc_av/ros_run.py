@@ -36,11 +36,11 @@ import time
 import yaml
 
 from lpv_mpc_av import metrics as M
-from lpv_mpc_av import params as P
+from av_foundation import params as P
 from lpv_mpc_av import procs
-from lpv_mpc_av.bag import topics as T
-from lpv_mpc_av.msg_math import NS_PER_S
-from lpv_mpc_av.ros_params import EXIT_CONFIG, EXIT_OK, EXIT_RUN_FAILED, EXIT_RUNTIME
+from av_foundation.ros import topics as T
+from av_foundation.msg_math import NS_PER_S
+from av_foundation.ros.params import EXIT_CONFIG, EXIT_OK, EXIT_RUN_FAILED, EXIT_RUNTIME
 
 MODULES = {
     "plant": "av_plant_sim.node",
@@ -161,11 +161,11 @@ def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", dur
     (lpv_mpc_av.metrics.evaluate, times relative to t0), aborted. Raises RunError when the run
     cannot start (bad scenario, no recorder for ``bag_dir``); a node that fails during the run
     gives outcome error and the reason in ``error``. ``command_type`` (joint_state | ackermann |
-    autoware) is given to the controller and the plant when set (lpv_mpc_av.commands).
+    autoware) is given to the controller and the plant when set (av_foundation.ros.commands).
     ``plant_model``, ``plant_params``: the plant node's parameters of those names (the simulated
     vehicle, as ``lpv-mpc sim --plant --plant-params``).
     """
-    from reference_publisher.references import ReferenceError, make_reference
+    from av_foundation.references import ReferenceError, make_reference
 
     plant_spec = plant_params
     if mode not in MODES:
@@ -248,8 +248,8 @@ def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", dur
             if sim:
                 rec_cmd.append("--use-sim-time")
             if command_type is not None:  # subscribe control/command with its type from the start
-                from lpv_mpc_av.bag.topics import COMMAND
-                from lpv_mpc_av.commands import MESSAGE_TYPES
+                from av_foundation.ros.topics import COMMAND
+                from av_foundation.ros.commands import MESSAGE_TYPES
                 pkg, _mod, cls, _apt = MESSAGE_TYPES[command_type]
                 rec_cmd += ["--type", f"{COMMAND}={pkg}/msg/{cls}"]
             if ros_args:
@@ -499,7 +499,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start-timeout", type=float, default=None,
                         help=f"give up when the nodes have not started the run after this many wall seconds "
                              f"(default {DEFAULT_START_TIMEOUT_S:g})")
-    from lpv_mpc_av.commands import COMMAND_TYPES
+    from av_foundation.ros.commands import COMMAND_TYPES
     parser.add_argument("--command-type", default=None, choices=COMMAND_TYPES,
                         help="message type on control/command, for controller and plant (default: the YAML's, "
                         "joint_state; see docs/commands.md)")

@@ -14,15 +14,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from av_plant_sim.vehicle import PlantDomainError
+from av_plant_sim.vehicle import DEFAULT_SUBSTEPS, PlantDomainError
 from lpv_mpc_av import metrics as M
-from lpv_mpc_av.msg_math import NS_PER_S, measure_state
-from lpv_mpc_av.params import ControllerConfig, PlantConfig, VehicleParams
+from av_foundation.msg_math import NS_PER_S, measure_state
+from av_foundation.params import ControllerConfig, PlantConfig, VehicleParams
 from lpv_mpc_controller.core import REFUSED, ControllerCore
 from lpv_mpc_controller.mpc import STATUS_CLASSES
 from reference_publisher.sampling import sample_waypoints
 
-DEFAULT_SUBSTEPS = 4
 # SimResult.status codes: the MPC's status classes, then a refused input (the safe command)
 STEP_CLASSES = STATUS_CLASSES + (REFUSED,)
 _CLASS_CODE = {c: i for i, c in enumerate(STEP_CLASSES)}

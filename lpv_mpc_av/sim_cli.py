@@ -11,10 +11,10 @@ import sys
 
 import numpy as np
 
-from lpv_mpc_av.params import (CONTROLLERS, DISCRETISATIONS, THESIS_WEIGHTS, ParameterError,
+from av_foundation.params import (CONTROLLERS, DISCRETISATIONS, THESIS_WEIGHTS, ParameterError,
                                default_controller_config, load_weights, thesis_preset)
 from lpv_mpc_av.sim import STEP_CLASSES
-from reference_publisher.references import ReferenceError, make_reference
+from av_foundation.references import ReferenceError, make_reference
 
 THESIS_SCENARIOS = tuple(THESIS_WEIGHTS)
 
@@ -48,7 +48,7 @@ def add_config_arguments(p):
 
 
 def add_plant_arguments(p):
-    from lpv_mpc_av.params import PLANT_MODELS
+    from av_foundation.params import PLANT_MODELS
     p.add_argument("--plant", choices=PLANT_MODELS, default=None,
                    help="the simulated vehicle: linear (the controller's own model, default), pacejka (the same "
                         "with magic-formula tyres), cr-st / cr-std / cr-mb (CommonRoad single-track, drift, "
@@ -67,7 +67,7 @@ def build_plant(args, cfg):
     --vehicle-from-plant the controller gets the plant's equivalent vehicle parameters, the bicycle
     plants keep the configured ones."""
     from av_plant_sim.plants import equivalent_vehicle
-    from lpv_mpc_av.params import plant_config
+    from av_foundation.params import plant_config
     pc = plant_config(getattr(args, "plant", None), getattr(args, "plant_params", None))
     if getattr(args, "vehicle_from_plant", False):
         return pc, cfg.replace(vehicle=equivalent_vehicle(pc, cfg.vehicle)), cfg.vehicle

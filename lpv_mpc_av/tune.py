@@ -36,7 +36,7 @@ import numpy as np
 import yaml
 
 from lpv_mpc_av.parallel import PartedObjective
-from lpv_mpc_av.params import (CONTROLLERS, Q_NAMES, R_NAMES, ControllerConfig, ParameterError, PlantConfig,
+from av_foundation.params import (CONTROLLERS, Q_NAMES, R_NAMES, ControllerConfig, ParameterError, PlantConfig,
                                VehicleParams, Weights, THESIS_WEIGHTS)
 
 LOWER = [0.0] * 8
@@ -70,7 +70,7 @@ class ClosedLoopFitness:
         """Fitness of one closed loop (and, with ``all_metrics``, every metric of lpv-mpc sim)."""
         from lpv_mpc_av import metrics as M
         from lpv_mpc_av.sim import simulate
-        from reference_publisher.references import make_reference
+        from av_foundation.references import make_reference
         try:
             weights = Weights.from_vector(x)
         except ParameterError as exc:
@@ -334,7 +334,7 @@ def run(args) -> int:
 
 def initial_swarm(args, base: ControllerConfig) -> list:
     """The --initial weight vectors (inside the PSO bounds), as lists."""
-    from lpv_mpc_av.params import load_weights
+    from av_foundation.params import load_weights
     rows = []
     lower, upper = pso_bounds(getattr(args, "bounds", None))
     for spec in getattr(args, "initial", None) or []:

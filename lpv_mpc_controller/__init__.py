@@ -1,2 +1,3 @@
-"""See lpv_mpc_av/__init__.py; importing it first pins BLAS to one thread."""
-import lpv_mpc_av  # noqa: F401
+"""lpv_mpc_controller: the LPV-MPC controller (MPC, horizon reference, path following, delay
+compensation, odometry) and its ROS node. Imports only :mod:`av_foundation`."""
+import av_foundation  # noqa: F401  (thread-pool settings before numpy)

@@ -33,14 +33,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lpv_mpc_av.msg_math import NS_PER_S
-from lpv_mpc_av.params import ControllerConfig
+from av_foundation.msg_math import NS_PER_S
+from av_foundation.params import ControllerConfig
 from lpv_mpc_controller.delay import DelayCompensator
 from lpv_mpc_controller.mpc import MPC, MPCResult
 from lpv_mpc_controller.odometry import TwistCompletion
-from reference_publisher.path_following import PathFollower
-from reference_publisher.sampling import (EXTRAPOLATED, IN_PAST, STARTS_LATER, TIMED, WaypointError,
-                                          Waypoints, horizon_reference, speed_and_yaw_rate_max)
+from lpv_mpc_controller.path_following import PathFollower
+from av_foundation.waypoints import EXTRAPOLATED, IN_PAST, STARTS_LATER, TIMED, WaypointError, Waypoints
+from lpv_mpc_controller.horizon import horizon_reference, speed_and_yaw_rate_max
 
 OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
 STATE_NAMES = ("Vx", "Vy", "psi", "psidot", "X", "Y")

@@ -32,9 +32,10 @@ from collections import deque
 
 import numpy as np
 
-from av_plant_sim.vehicle import rk4_step
-from lpv_mpc_av.params import VehicleParams
-from lpv_mpc_controller import model
+from av_foundation.model import rk4_step
+from av_foundation.params import VehicleParams
+from av_foundation import model
+from av_foundation.compiled import jit
 
 # integration step of the forward prediction [s]: 10 ms RK4 is exact to far below the
 # measurement noise of any odometry over delays of a few hundred milliseconds
@@ -44,7 +45,7 @@ MAX_SUBSTEP_S = 0.01
 HISTORY_NS = 1_000_000_000
 
 
-@model._jit
+@jit
 def rk4_servo(x0, x1, x2, x3, x4, x5, s, uc, a, dt, substeps, tau, d0, d1, d3, P):
     """``substeps`` RK4 steps of size dt / substeps of the model with a first-order steering servo
     (angle s, command uc held, time constant tau > 0; tau = 0: the angle is uc) and a constant

@@ -16,7 +16,7 @@ do the same arithmetic in two compiled calls per QP:
 - :func:`ltv_model` and :func:`rollout`: the Jacobian linearisation of ``ltv`` and the nonlinear
   rollout plus re-linearisation of ``nmpc``.
 
-The vehicle model is not written here: the kernels call :mod:`lpv_mpc_controller.model`'s
+The vehicle model is not written here: the kernels call :mod:`av_foundation.model`'s
 compiled functions (rhs, lpv, heading, jacobian, rk4_clamped, discretise), the model's one
 definition.
 
@@ -35,11 +35,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from lpv_mpc_controller import model
+from av_foundation import model
+from av_foundation.compiled import COMPILED, jit as _jit
 
 # one decision for the model and the kernels (numba present, LPV_MPC_KERNELS not "numpy")
-AVAILABLE = model.COMPILED
-_jit = model._jit
+AVAILABLE = COMPILED
 
 
 # Float workspace parts, in order. Sizes in terms of N (prediction), Nc (control), nz (QP
@@ -627,28 +627,3 @@ def rollout(ws, wi, x0, u_plan, xs, linearise):
         xs[i + 1, 3] = r + ts * f3
         xs[i + 1, 4] = xs[i, 4] + ts * f4
         xs[i + 1, 5] = xs[i, 5] + ts * f5
-
-
-def _flush_if_model_changed():
-    """numba's disk cache keys a kernel on its own file only: after an edit of model.py the
-    kernels would keep the old model's compiled code. Flush their cache when model.py's source
-    differs from the one they were compiled with (a hash kept beside the cache)."""
-    if not AVAILABLE:
-        return
-    import hashlib
-    import inspect
-    import pathlib
-    try:
-        digest = hashlib.sha256(inspect.getsource(model).encode()).hexdigest()
-        dispatchers = [v for v in globals().values() if hasattr(v, "_cache") and hasattr(v._cache, "flush")]
-        stamp = pathlib.Path(dispatchers[0]._cache._cache_path) / "kernels.model.sha256"
-        if stamp.exists() and stamp.read_text() == digest:
-            return
-        for d in dispatchers:
-            d._cache.flush()
-        stamp.write_text(digest)
-    except (OSError, IndexError, AttributeError, TypeError):  # no cache (read-only, moved): nothing stale to use
-        pass
-
-
-_flush_if_model_changed()

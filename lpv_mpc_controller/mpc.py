@@ -36,10 +36,11 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from av_plant_sim.vehicle import rhs
-from lpv_mpc_av.params import ControllerConfig
-from lpv_mpc_controller import kernels, model
-from lpv_mpc_controller.prediction import jacobians, lpv_matrices
+from av_foundation.model import dynamics
+from av_foundation.params import ControllerConfig
+from av_foundation import model
+from lpv_mpc_controller import kernels
+from av_foundation.linearisation import jacobians, lpv_matrices
 
 _S = osqp.SolverStatus
 _SOLVED = {_S.OSQP_SOLVED, _S.OSQP_SOLVED_INACCURATE}
@@ -397,7 +398,7 @@ class MPC:
         x_op = np.asarray(x_op, dtype=float).reshape(1, 6)
         u_op = np.asarray(u_op, dtype=float).reshape(1, 2)
         Jx, Ju = jacobians(x_op, u_op, self.p)
-        f0 = np.array(rhs(x_op[0], u_op[0], self.p))
+        f0 = np.array(dynamics(x_op[0], u_op[0], self.p))
         c0 = f0 - Jx[0] @ x_op[0] - Ju[0] @ u_op[0]
         self.operating_point = (x_op[0].copy(), u_op[0].copy())
         self._set_affine(Jx[0], Ju[0], c0)
@@ -562,7 +563,7 @@ class MPC:
         x[0, 0] = max(x[0, 0], self.c.vx_min)
         u = np.asarray(u_prev, dtype=float).reshape(1, 2)
         Jx, Ju = jacobians(x, u, self.p)
-        f0 = np.array(rhs(x[0], u[0], self.p))
+        f0 = np.array(dynamics(x[0], u[0], self.p))
         c0 = f0 - Jx[0] @ x[0] - Ju[0] @ u[0]
         self._set_affine(Jx[0], Ju[0], c0)
 
@@ -818,13 +819,13 @@ class MPC:
                 xi[0, 0] = max(xi[0, 0], vmin)
                 ui = np.asarray(u_plan[i], dtype=float).reshape(1, 2)
                 Jx, Ju = jacobians(xi, ui, p)
-                c0 = np.array(rhs(xi[0], ui[0], p)) - Jx[0] @ xs[i] - Ju[0] @ ui[0]
+                c0 = np.array(dynamics(xi[0], ui[0], p)) - Jx[0] @ xs[i] - Ju[0] @ ui[0]
                 Ad, Bd, cd = model.discretise_arrays(Jx, Ju, c0[None], ts, 2)
                 xs[i + 1] = Ad[0] @ xs[i] + Bd[0] @ ui[0] + cd[0]
             return xs
         for i in range(N):
             xe = (max(x[0], vmin),) + x[1:]
-            dx = rhs(xe, u_plan[i], p)
+            dx = dynamics(xe, u_plan[i], p)
             x = tuple(a + ts * b for a, b in zip(x, dx))
             xs[i + 1] = x
         return xs

@@ -48,11 +48,11 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_policy_name_from_kind
 from rclpy.qos_overriding_options import QoSOverridingOptions, QoSPolicyKind
 
-from lpv_mpc_av import ros_conv as C
-from lpv_mpc_av.bag import topics as T
-from lpv_mpc_av.commands import CommandPublisher, command_type_spec
-from lpv_mpc_av.msg_math import NS_PER_S
-from lpv_mpc_av.ros_params import (ConfigError, Spec, controller_config, controller_specs, declare, node_main,
+from av_foundation.ros import conv as C
+from av_foundation.ros import topics as T
+from av_foundation.ros.commands import CommandPublisher, command_type_spec
+from av_foundation.msg_math import NS_PER_S
+from av_foundation.ros.params import (ConfigError, Spec, controller_config, controller_specs, declare, node_main,
                                    weights_from_parameters)
 from lpv_mpc_controller.core import ERROR, OK, WARN, Command, ControllerCore
 
@@ -137,7 +137,7 @@ RUNTIME_PARAMS = ("state_timeout", "lockstep_wait", "start_timeout", "future_tol
 def warm_up(cfg) -> None:
     """A few steps of a throw-away core on a straight line, so the first real step does not pay
     for first-call costs (imports, OSQP set-up paths): they would count as deadline misses."""
-    from reference_publisher.sampling import Waypoints
+    from av_foundation.waypoints import Waypoints
     core = ControllerCore(cfg)
     ts_ns = cfg.mpc.ts_ns
     n = cfg.mpc.horizon + 8

@@ -1,2 +1,3 @@
-"""See lpv_mpc_av/__init__.py; importing it first pins BLAS to one thread."""
-import lpv_mpc_av  # noqa: F401
+"""reference_publisher: the reference node, which streams a scenario as time-stamped waypoints.
+Imports only :mod:`av_foundation`."""
+import av_foundation  # noqa: F401  (thread-pool settings before numpy)

@@ -33,11 +33,11 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_policy_name_from_kind
 from std_msgs.msg import Header
 
-from lpv_mpc_av import ros_conv as C
-from lpv_mpc_av.bag.topics import START
-from lpv_mpc_av.msg_math import NS_PER_S
-from lpv_mpc_av.ros_params import ConfigError, Spec, declare, node_main
-from reference_publisher.references import ReferenceError, make_reference
+from av_foundation.ros import conv as C
+from av_foundation.ros.topics import START
+from av_foundation.msg_math import NS_PER_S
+from av_foundation.ros.params import ConfigError, Spec, declare, node_main
+from av_foundation.references import ReferenceError, make_reference
 
 NODE_NAME = "reference"
 MODES = ("realtime", "lockstep")

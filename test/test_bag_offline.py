@@ -16,7 +16,7 @@ from lpv_mpc_av.bag.qos import QosProfile, dump_profiles, parse_profiles
 from lpv_mpc_av.bag.reader import load_run, read_bag
 from lpv_mpc_av.bag.tools import bag_info, repair_bag, validate_bag
 from lpv_mpc_av.bag.writer import BagWriter
-from lpv_mpc_av.msg_math import wire_yaw, yaw_to_quat
+from av_foundation.msg_math import wire_yaw, yaw_to_quat
 
 from test_bag_support import ROOT, make_source_bag
 

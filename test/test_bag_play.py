@@ -149,7 +149,7 @@ def test_damaged_chunk_one_line_error_or_skipped(tmp_path):
     src = tmp_path / "src"
     from lpv_mpc_av.bag.qos import QosProfile
     from lpv_mpc_av.bag.writer import BagWriter
-    from lpv_mpc_av.msg_math import split_ns
+    from av_foundation.msg_math import split_ns
     from nav_msgs.msg import Odometry
     from rclpy.serialization import serialize_message
     with BagWriter(src, chunk_size=4000) as w:

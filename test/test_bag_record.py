@@ -16,7 +16,7 @@ from lpv_mpc_av.bag.mcapscan import scan_mcap
 from lpv_mpc_av.bag.reader import load_run, read_bag
 from lpv_mpc_av.bag.synthetic import command_values, odom_values
 from lpv_mpc_av.bag.tools import validate_bag
-from lpv_mpc_av.msg_math import wire_yaw
+from av_foundation.msg_math import wire_yaw
 
 import domains
 from test_bag_support import ROOT, last_json_with, start, udp_only_profile, udp_socket_lines, wait_for_text

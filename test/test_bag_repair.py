@@ -219,7 +219,7 @@ def _entry_points(d: Path):
         src = open_source(d, skip)
         src.close()
     from lpv_mpc_av.bag.replay_check import recorded_commands, replay_schedule
-    from lpv_mpc_av.params import config_path, load_ros_params
+    from av_foundation.params import config_path, load_ros_params
     params = dict(load_ros_params(config_path("controller.yaml"), "controller"))
     yield lambda: recorded_commands(d)
     yield lambda: replay_schedule(d, params)

@@ -72,7 +72,7 @@ def make_source_bag(path, *, seconds: float = 2.0, rate: float = 100.0) -> dict:
 
     from lpv_mpc_av.bag.qos import QosProfile
     from lpv_mpc_av.bag.writer import BagWriter
-    from lpv_mpc_av.msg_math import split_ns
+    from av_foundation.msg_math import split_ns
 
     t0 = 1_000_000_000  # bag starts at 1 s
     with BagWriter(path) as w:

@@ -83,7 +83,7 @@ def test_code_config_and_profile_come_from_the_workspace(workspace):
     """Python, config/ and the loopback profile of the colcon install, never this checkout's."""
     mode, ws, env, _ = workspace
     env = {k: v for k, v in env.items() if not k.endswith("_DEFAULT_PROFILES_FILE")}
-    probe = ("import lpv_mpc_av, lpv_mpc_av.params as P, lpv_mpc_av.procs as pr; "
+    probe = ("import lpv_mpc_av, av_foundation.params as P, lpv_mpc_av.procs as pr; "
              "print(lpv_mpc_av.__file__); print(P.config_path('controller.yaml')); "
              "print(pr.default_profile()); print(pr.ros_env()['FASTDDS_DEFAULT_PROFILES_FILE'])")
     r = in_workspace(ws, f'"{sys.executable}" -c "{probe}"', env)

@@ -1,4 +1,4 @@
-"""The command types' field values (lpv_mpc_av.commands), without ROS.
+"""The command types' field values (av_foundation.ros.commands), without ROS.
 
 - from a real MPC step: speed = the plan's predicted Vx at the next step, steering rate = the
   plan's (delta_{k+1} - delta_k) / Ts, acceleration = the net dVx/dt the input a gives at the
@@ -15,11 +15,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lpv_mpc_av import commands as K
-from lpv_mpc_av import params as P
+from av_foundation.ros import commands as K
+from av_foundation import params as P
 from lpv_mpc_controller.core import ControllerCore
-from reference_publisher.references import make_reference
-from reference_publisher.sampling import Waypoints
+from av_foundation.references import make_reference
+from av_foundation.waypoints import Waypoints
 
 TS = 0.05
 
@@ -116,7 +116,7 @@ def test_reading_commands_refuses_non_finite_values(delta, accel, other, stamp, 
 
 
 def test_unknown_command_type_is_a_config_error():
-    from lpv_mpc_av.ros_params import ConfigError
+    from av_foundation.ros.params import ConfigError
     with pytest.raises(ConfigError, match="not one of joint_state, ackermann, autoware"):
         K.message_class("twist")
     spec = K.command_type_spec()

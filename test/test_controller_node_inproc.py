@@ -9,8 +9,8 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 from rclpy.parameter import Parameter  # noqa: E402
 
-from lpv_mpc_av import ros_conv as C  # noqa: E402
-from lpv_mpc_av.msg_math import NS_PER_S  # noqa: E402
+from av_foundation.ros import conv as C  # noqa: E402
+from av_foundation.msg_math import NS_PER_S  # noqa: E402
 from lpv_mpc_controller import node as N  # noqa: E402
 
 TS = 50_000_000
@@ -146,7 +146,7 @@ def test_future_state_does_not_move_the_latest_stamp(make):
 def test_discretisation_parameter_reaches_the_mpc(make):
     """``discretisation`` (config/controller.yaml, read-only) is declared from MPCSettings and
     reaches the controller's MPC; a value not among its choices is a configuration error."""
-    from lpv_mpc_av.ros_params import ConfigError
+    from av_foundation.ros.params import ConfigError
     node = make(discretisation="rk4")
     assert node.cfg.mpc.discretisation == "rk4" and node.core.mpc.discretisation == "rk4"
     assert node.get_parameter("discretisation").value == "rk4"

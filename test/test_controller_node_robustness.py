@@ -11,7 +11,7 @@ from test_ros_nodes import Probe, domain, on_path_state, start_node, straight_pa
 
 from lpv_mpc_av import procs  # noqa: E402
 from waits import patient  # noqa: E402
-from lpv_mpc_av.msg_math import NS_PER_S  # noqa: E402
+from av_foundation.msg_math import NS_PER_S  # noqa: E402
 
 TS = 50_000_000
 SMALL = ["-p", "horizon:=10", "-p", "control_horizon:=10"]

@@ -5,12 +5,13 @@ import numpy as np
 import osqp
 import pytest
 
-from lpv_mpc_av.params import ControllerConfig, MPCSettings, thesis_preset
+from av_foundation.params import ControllerConfig, MPCSettings, thesis_preset
 from lpv_mpc_av.sim import simulate
 from lpv_mpc_controller.core import ERROR, WARN, ControllerCore
 from lpv_mpc_controller.mpc import MPC
-from reference_publisher.references import make_reference
-from reference_publisher.sampling import Waypoints, sample_waypoints
+from av_foundation.references import make_reference
+from av_foundation.waypoints import Waypoints
+from reference_publisher.sampling import sample_waypoints
 
 SCENARIOS = ("ramp", "parabola", "u_shape")
 _RUNS = {}
@@ -150,7 +151,7 @@ def cfg_daccel():
 
 
 def test_unknown_formulation_and_bad_horizon_are_refused():
-    from lpv_mpc_av.params import ParameterError
+    from av_foundation.params import ParameterError
     with pytest.raises(ParameterError, match="not one of"):
         ControllerConfig(formulation="pid")
     with pytest.raises(ParameterError, match="control_horizon"):

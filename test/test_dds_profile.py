@@ -14,7 +14,8 @@ import time
 import pytest
 import yaml
 
-from lpv_mpc_av import params, procs
+from av_foundation import params
+from lpv_mpc_av import procs
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 LOOPBACK = str(ROOT / "config" / "fastdds_loopback.xml")

@@ -9,12 +9,12 @@ import pytest
 
 from av_plant_sim.vehicle import Plant
 from lpv_mpc_av import metrics as M
-from lpv_mpc_av import params as P
-from lpv_mpc_av.msg_math import measure_state
+from av_foundation import params as P
+from av_foundation.msg_math import measure_state
 from lpv_mpc_av.sim import reference_waypoints
 from lpv_mpc_controller.core import ControllerCore
 from lpv_mpc_controller.delay import DelayCompensator
-from reference_publisher.references import make_reference
+from av_foundation.references import make_reference
 
 TS_NS = 50_000_000
 

@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from lpv_mpc_av.params import (DISCRETISATIONS, MPCSettings, ParameterError, default_controller_config,
+from av_foundation.params import (DISCRETISATIONS, MPCSettings, ParameterError, default_controller_config,
                                thesis_preset)
-from lpv_mpc_controller import kernels, model
+from av_foundation import model
+from lpv_mpc_controller import kernels
 from lpv_mpc_controller.mpc import MPC
-from lpv_mpc_controller.prediction import heading_columns, jacobians, lpv_matrices
+from av_foundation.linearisation import heading_columns, jacobians, lpv_matrices
 
 P = thesis_preset("u_shape").vehicle
 TS = 0.05
@@ -219,8 +220,8 @@ def test_discretisation_is_validated():
 
 
 def test_discretisation_is_a_shipped_read_only_parameter_with_choices():
-    from lpv_mpc_av import ros_params as RP
-    from lpv_mpc_av.params import config_path, load_ros_params
+    from av_foundation.ros import params as RP
+    from av_foundation.params import config_path, load_ros_params
     spec = {s.name: s for s in RP.controller_specs()}["discretisation"]
     assert spec.read_only and spec.choices == DISCRETISATIONS and spec.kind == "string"
     shipped = load_ros_params(config_path("controller.yaml"), "controller")

@@ -37,7 +37,7 @@ TARGET_SPEED = 10.0
 
 
 def double_lane_change_xy():
-    """The ISO-3888-style double lane change of reference_publisher.references (3.5 m offset),
+    """The ISO-3888-style double lane change of av_foundation.references (3.5 m offset),
     as untimed X, Y points every 0.25 m: what a route planner hands over."""
     xs = np.linspace(0.0, 200.0, 801)
     z1 = 2.4 / 25.0 * (xs - 45.0) - 1.2

@@ -1,7 +1,7 @@
 """Property-based tests (hypothesis) of every decoder and loader that takes outside data:
 raw nav_msgs/Path and nav_msgs/Odometry CDR bytes (random and mutated valid messages; valid
 ones compared with rclpy's own serialization, and with a big-endian serialization by rosbags),
-CSV paths (reference_publisher.references) and parameter / weights YAML (lpv_mpc_av.params).
+CSV paths (av_foundation.references) and parameter / weights YAML (av_foundation.params).
 
 The property everywhere: a clear error of the module's own type (ConversionError,
 WaypointError, ReferenceError, ParameterError) or a valid result; never another exception and
@@ -19,11 +19,11 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, assume, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from lpv_mpc_av import params as P  # noqa: E402
-from lpv_mpc_av.params import ParameterError, thesis_preset  # noqa: E402
+from av_foundation import params as P  # noqa: E402
+from av_foundation.params import ParameterError, thesis_preset  # noqa: E402
 from lpv_mpc_controller.core import ControllerCore  # noqa: E402
-from reference_publisher.references import ReferenceError, load_csv_path  # noqa: E402
-from reference_publisher.sampling import WaypointError  # noqa: E402
+from av_foundation.references import ReferenceError, load_csv_path  # noqa: E402
+from av_foundation.waypoints import WaypointError  # noqa: E402
 
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture,
@@ -59,7 +59,7 @@ rclpy = pytest.importorskip("rclpy")
 from nav_msgs.msg import Odometry, Path  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 
-from lpv_mpc_av import ros_conv as C  # noqa: E402
+from av_foundation.ros import conv as C  # noqa: E402
 
 frame_ids = st.text(alphabet=string.ascii_letters + string.digits + "_/", max_size=12)
 quats = st.one_of(
@@ -208,7 +208,7 @@ def check_state_result(buf, probe, wp):
 
 @pytest.fixture(scope="module")
 def long_path():
-    from reference_publisher.sampling import Waypoints
+    from av_foundation.waypoints import Waypoints
     t = np.arange(0, 10**12, 50_000_000 * 1000, dtype=np.int64)
     return Waypoints(t_ns=t, x=10.0 * t / 1e9, y=np.zeros(t.shape), yaw=np.zeros(t.shape))
 

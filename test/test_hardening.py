@@ -16,14 +16,15 @@ import math
 import numpy as np
 import pytest
 
-from lpv_mpc_av.msg_math import QUAT_NORM_TOL, measure_state, quat_to_yaw, yaw_to_quat
-from lpv_mpc_av.params import Constraints, ParameterError, default_controller_config, thesis_preset
+from av_foundation.msg_math import QUAT_NORM_TOL, measure_state, quat_to_yaw, yaw_to_quat
+from av_foundation.params import Constraints, ParameterError, default_controller_config, thesis_preset
 from lpv_mpc_av.sim import simulate
 from lpv_mpc_controller import kernels
 from lpv_mpc_controller.core import ERROR, OK, ControllerCore
 from lpv_mpc_controller.mpc import MPC
-from reference_publisher.references import make_reference
-from reference_publisher.sampling import Waypoints, sample_waypoints
+from av_foundation.references import make_reference
+from av_foundation.waypoints import Waypoints
+from reference_publisher.sampling import sample_waypoints
 
 K0 = 400      # steps of normal driving before the bad state
 GOOD = 150    # good states after it
@@ -220,8 +221,8 @@ def test_time_budget_is_enforced_inside_osqp_in_real_time_mode(formulation):
 def test_new_parameters_are_declared_ros_parameters_with_ranges():
     """domain_* and time_budget come from the RANGES dicts, so the node declares them with their
     ranges (ros_params.controller_specs) and the shipped YAML carries them."""
-    from lpv_mpc_av import ros_params as RP
-    from lpv_mpc_av.params import config_path, load_ros_params
+    from av_foundation.ros import params as RP
+    from av_foundation.params import config_path, load_ros_params
     specs = {s.name: s for s in RP.controller_specs()}
     shipped = load_ros_params(config_path("controller.yaml"), "controller")
     for name, (lo, hi) in {"domain_vx_max": (0.2, 1000.0), "domain_vy_max": (0.01, 1000.0),

@@ -15,11 +15,11 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from lpv_mpc_av.params import default_controller_config  # noqa: E402
+from av_foundation.params import default_controller_config  # noqa: E402
 from lpv_mpc_controller.core import ControllerCore  # noqa: E402
-from reference_publisher import sampling  # noqa: E402
-from reference_publisher.sampling import (Waypoints, horizon_reference, horizon_reference_numpy,  # noqa: E402
-                                          untimed_waypoints)
+from lpv_mpc_controller import horizon as sampling  # noqa: E402
+from av_foundation.waypoints import Waypoints, untimed_waypoints
+from lpv_mpc_controller.horizon import horizon_reference, horizon_reference_numpy
 
 PROPS = settings(max_examples=300, deadline=None, derandomize=True,
                  suppress_health_check=[HealthCheck.too_slow])
@@ -118,7 +118,7 @@ def test_untimed_path_step_emits_no_runtime_warning(monkeypatch):
 def test_compiled_speed_march_matches_python(vg, s0, v0, up, down, h, n):
     """The untimed path's horizon (PathPlan.horizon): its compiled speed march against the
     Python loop it was, before, inside and past the planned profile."""
-    from reference_publisher.path_following import _speed_march, speed_march_python
+    from av_foundation.path_plan import _speed_march, speed_march_python
     a = (np.empty(n), np.empty(n))
     b = (np.empty(n), np.empty(n))
     speed_march_python(list(vg), s0, v0, 0.05, up, down, 1.0 / h, *a)

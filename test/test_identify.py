@@ -10,12 +10,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from av_plant_sim.vehicle import Plant
-from lpv_mpc_av import params as P
+from av_foundation import params as P
 from lpv_mpc_av.identify import Dataset, IdentifyError, fit, yaw_rate_gain
-from lpv_mpc_av.msg_math import measure_state
+from av_foundation.msg_math import measure_state
 from lpv_mpc_av.sim import reference_waypoints, simulate
 from lpv_mpc_controller.core import ControllerCore
-from reference_publisher.references import make_reference
+from av_foundation.references import make_reference
 
 # a plant the controller does not know: a light saloon with stiff tyres (linear-tyre bicycle)
 TRUE = P.VehicleParams(mass=1093.0, inertia_z=1791.0, cornering_front=60000.0, cornering_rear=80000.0,
@@ -132,7 +132,7 @@ def test_identify_command_on_a_bag(tmp_path, excite_run):
     controller's loaders accept, with the identified vehicle."""
     from rclpy.serialization import serialize_message
 
-    from lpv_mpc_av import ros_conv as C
+    from av_foundation.ros import conv as C
     from lpv_mpc_av.bag.qos import QosProfile
     from lpv_mpc_av.bag.writer import BagWriter
     from lpv_mpc_av.cli import main
@@ -160,7 +160,7 @@ def _write_run_bag(bag, states, inputs, t0=1_700_000_000 * 10**9, ts_ns=50_000_0
     """A bag of a run as the recorder writes it: /vehicle/state (Odometry) and /control/command."""
     from rclpy.serialization import serialize_message
 
-    from lpv_mpc_av import ros_conv as C
+    from av_foundation.ros import conv as C
     from lpv_mpc_av.bag.qos import QosProfile
     from lpv_mpc_av.bag.writer import BagWriter
     with BagWriter(bag) as w:

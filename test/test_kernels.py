@@ -7,12 +7,12 @@ import sys
 import numpy as np
 import pytest
 
-from lpv_mpc_av.params import CONTROLLERS, thesis_preset
+from av_foundation.params import CONTROLLERS, thesis_preset
 from lpv_mpc_av.sim import simulate
 from lpv_mpc_controller import kernels
 from lpv_mpc_controller.core import ControllerCore
 from lpv_mpc_controller.mpc import MPC
-from reference_publisher.references import make_reference
+from av_foundation.references import make_reference
 from reference_publisher.sampling import sample_waypoints
 
 needs_numba = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba not installed")
@@ -128,8 +128,8 @@ def test_compiled_and_numpy_closed_loops_agree():
 def test_numpy_path_is_selected_by_the_environment():
     """LPV_MPC_KERNELS=numpy (or a missing numba) gives the numpy path, which runs a closed loop."""
     code = ("from lpv_mpc_controller import kernels; from lpv_mpc_controller.mpc import MPC; "
-            "from lpv_mpc_av.params import thesis_preset; from lpv_mpc_av.sim import simulate; "
-            "from reference_publisher.references import make_reference; "
+            "from av_foundation.params import thesis_preset; from lpv_mpc_av.sim import simulate; "
+            "from av_foundation.references import make_reference; "
             "m = MPC(thesis_preset('ramp', 'lpv')); "
             "r = simulate(make_reference('ramp'), thesis_preset('ramp', 'lpv'), duration=2.0); "
             "print(kernels.AVAILABLE, m.compiled, r.qp_failures, r.metrics['cross_track_max_m'] < 1e-3)")
@@ -158,7 +158,7 @@ def test_compiled_rollout_equals_numpy_rollout():
 @needs_numba
 def test_weights_changed_at_run_time_reach_the_compiled_qp():
     """set_weights (the node's `ros2 param set`) writes the workspace the kernels read."""
-    from lpv_mpc_av.params import Weights
+    from av_foundation.params import Weights
     cfg, points = states_along("parabola", "lpv", n=2)
     fast, ref_impl = MPC(cfg, compiled=True), MPC(cfg, compiled=False)
     w = Weights(q=(1.0, 2.0, 3.0, 0.5, 80.0, 20.0), r=(0.1, 5.0))

@@ -4,10 +4,11 @@ import math
 import numpy as np
 import pytest
 
-from av_plant_sim.vehicle import Plant, PlantDomainError, rhs, rk4_step
-from lpv_mpc_av.params import VehicleParams, thesis_preset
+from av_foundation.model import dynamics, rk4_step
+from av_plant_sim.vehicle import Plant, PlantDomainError
+from av_foundation.params import VehicleParams, thesis_preset
 from lpv_mpc_controller.mpc import MPC
-from lpv_mpc_controller.prediction import f_batch, heading_columns, jacobians, lpv_matrices
+from av_foundation.linearisation import f_batch, heading_columns, jacobians, lpv_matrices
 
 P = VehicleParams()
 
@@ -24,14 +25,14 @@ def test_lpv_factorisation_reproduces_nonlinear_rhs():
     x, u = random_points()
     A, B = lpv_matrices(x[:, 0], x[:, 1], x[:, 2], u[:, 0], P)
     lpv = np.einsum("nij,nj->ni", A, x) + np.einsum("nij,nj->ni", B, u)
-    exact = np.array([rhs(xi, ui, P) for xi, ui in zip(x, u)])
+    exact = np.array([dynamics(xi, ui, P) for xi, ui in zip(x, u)])
     scale = np.maximum(1.0, np.abs(exact))
     assert np.max(np.abs(lpv - exact) / scale) < 1e-12
 
 
 def test_f_batch_equals_scalar_rhs():
     x, u = random_points(seed=1)
-    exact = np.array([rhs(xi, ui, P) for xi, ui in zip(x, u)])
+    exact = np.array([dynamics(xi, ui, P) for xi, ui in zip(x, u)])
     assert np.max(np.abs(f_batch(x, u, P) - exact)) < 1e-10
 
 
@@ -44,14 +45,14 @@ def test_jacobian_equals_central_differences():
             xp, xm = x[k].copy(), x[k].copy()
             xp[j] += h
             xm[j] -= h
-            col = (np.array(rhs(xp, u[k], P)) - np.array(rhs(xm, u[k], P))) / (2 * h)
+            col = (np.array(dynamics(xp, u[k], P)) - np.array(dynamics(xm, u[k], P))) / (2 * h)
             assert np.allclose(Jx[k, :, j], col, rtol=1e-6, atol=1e-6), (k, j)
         for j in range(2):
             h = 1e-7
             up, um = u[k].copy(), u[k].copy()
             up[j] += h
             um[j] -= h
-            col = (np.array(rhs(x[k], up, P)) - np.array(rhs(x[k], um, P))) / (2 * h)
+            col = (np.array(dynamics(x[k], up, P)) - np.array(dynamics(x[k], um, P))) / (2 * h)
             assert np.allclose(Ju[k, :, j], col, rtol=1e-6, atol=1e-6), (k, j)
 
 
@@ -85,7 +86,7 @@ def test_mpc_fused_discretisation_matches_lpv_matrices(formulation):
 def test_plant_integration_error_below_micrometre_over_a_scenario():
     """RK4 with the default 4 substeps against a 32x finer RK4 over the U-shape's inputs (140 s)."""
     from lpv_mpc_av.sim import simulate
-    from reference_publisher.references import make_reference
+    from av_foundation.references import make_reference
     ref = make_reference("u_shape")
     run = simulate(ref, thesis_preset("u_shape", "lpv"), compute_metrics=False)
     assert not run.aborted
@@ -113,16 +114,16 @@ def test_plant_refuses_to_leave_model_domain():
 
 
 def test_rk4_step_is_classical_rk4_of_rhs():
-    """The written-out integrator equals a textbook RK4 of rhs() (to rounding)."""
+    """The written-out integrator equals a textbook RK4 of dynamics() (to rounding)."""
     x, u, h = (15.0, 0.3, 0.7, 0.05, 10.0, -5.0), (0.1, 0.5), 0.0125
 
     def add(a, b, s):
         return tuple(ai + s * bi for ai, bi in zip(a, b))
     y = x
     for _ in range(4):
-        k1 = rhs(y, u, P)
-        k2 = rhs(add(y, k1, h / 2), u, P)
-        k3 = rhs(add(y, k2, h / 2), u, P)
-        k4 = rhs(add(y, k3, h), u, P)
+        k1 = dynamics(y, u, P)
+        k2 = dynamics(add(y, k1, h / 2), u, P)
+        k3 = dynamics(add(y, k2, h / 2), u, P)
+        k4 = dynamics(add(y, k3, h), u, P)
         y = tuple(yi + h / 6 * (a + 2 * b + 2 * c + d) for yi, a, b, c, d in zip(y, k1, k2, k3, k4))
     assert np.allclose(rk4_step(x, u, 0.05, P, substeps=4), y, rtol=1e-14, atol=1e-12)

@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from av_plant_sim.vehicle import rhs
-from lpv_mpc_av.params import thesis_preset
+from av_foundation.model import dynamics
+from av_foundation.params import thesis_preset
 from lpv_mpc_av.sim import simulate
 from lpv_mpc_controller.mpc import MPC
-from reference_publisher.references import make_reference
-from reference_publisher.sampling import horizon_reference, sample_waypoints
+from av_foundation.references import make_reference
+from lpv_mpc_controller.horizon import horizon_reference
+from reference_publisher.sampling import sample_waypoints
 
 
 class HorizonNLP:
@@ -38,7 +39,7 @@ class HorizonNLP:
         for i, u in enumerate(self.inputs(du)):
             x = xs[i].copy()
             x[0] = max(x[0], vmin)
-            xs[i + 1] = xs[i] + ts * np.array(rhs(x, u, p))
+            xs[i + 1] = xs[i] + ts * np.array(dynamics(x, u, p))
         return xs
 
     def soft_rows(self, du):

@@ -8,7 +8,7 @@ that object, so the pin is revisited instead of the fast path silently falling b
 import numpy as np
 import osqp
 
-from lpv_mpc_av.params import thesis_preset
+from av_foundation.params import thesis_preset
 from lpv_mpc_controller.mpc import MPC
 
 NEEDED = ("update_data_vec", "update_data_mat", "warm_start", "solve", "info", "solution", "get_settings",

@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from lpv_mpc_av import cli
-from lpv_mpc_av.params import (Constraints, MPCSettings, ParameterError, VehicleParams, Weights,
+from av_foundation.params import (Constraints, MPCSettings, ParameterError, VehicleParams, Weights,
                                config_path, default_controller_config, load_ros_params, load_weights,
                                vehicle_from_file)
 

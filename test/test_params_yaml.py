@@ -1,4 +1,4 @@
-"""ROS-free loading of ROS 2 parameter files (lpv_mpc_av.params.load_ros_params): the shipped
+"""ROS-free loading of ROS 2 parameter files (av_foundation.params.load_ros_params): the shipped
 ``/**`` files, node-name keys, namespaced ``/ns/node`` keys and wildcards, merged in file order as
 ROS does; anything else a clear ParameterError. And how ``lpv-mpc run`` judges a run against what
 was asked (requested vs achieved)."""
@@ -9,8 +9,8 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lpv_mpc_av import params as P
-from lpv_mpc_av.params import ParameterError, load_ros_params, ros_params_key_matches
+from av_foundation import params as P
+from av_foundation.params import ParameterError, load_ros_params, ros_params_key_matches
 
 
 def write(tmp_path, data, name="p.yaml"):

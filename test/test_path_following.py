@@ -1,4 +1,4 @@
-"""Paths from other planners (reference_publisher/path_following.py, docs/paths.md), without ROS:
+"""Paths from other planners (av_foundation/path_plan.py, docs/paths.md), without ROS:
 
 - untimed paths validate as their own kind; repeated points, one point, NaN, mixed stamps give
   clear errors (and the safe command in the controller);
@@ -25,15 +25,14 @@ from hypothesis import strategies as st
 from path_shapes import lemniscate
 
 from av_plant_sim.vehicle import Plant
-from lpv_mpc_av import params as P
+from av_foundation import params as P
 from lpv_mpc_av.metrics import cross_track
-from lpv_mpc_av.msg_math import measure_state
+from av_foundation.msg_math import measure_state
 from lpv_mpc_av.sim import reference_waypoints, simulate
 from lpv_mpc_controller.core import ERROR, OK, WARN, ControllerCore
-from reference_publisher import path_following as PF
-from reference_publisher.references import SplinePath, UntimedPath, make_reference
-from reference_publisher.sampling import (INFEASIBLE_TIMED, PATH_END, PLANNED, TIMED, UNTIMED, WaypointError,
-                                          Waypoints, untimed_waypoints)
+from av_foundation import path_plan as PF
+from av_foundation.references import SplinePath, UntimedPath, make_reference
+from av_foundation.waypoints import INFEASIBLE_TIMED, PATH_END, PLANNED, TIMED, UNTIMED, WaypointError, Waypoints, untimed_waypoints
 
 CFG = P.default_controller_config()
 TS_NS = CFG.mpc.ts_ns
@@ -448,7 +447,7 @@ def test_twist_completion_leaves_measured_values_alone():
 
 
 def test_path_settings_are_controller_parameters():
-    from lpv_mpc_av.ros_params import controller_specs
+    from av_foundation.ros.params import controller_specs
     from lpv_mpc_av.ros_run import controller_params
     specs = {s.name: s for s in controller_specs()}
     yaml = P.load_ros_params(P.config_path("controller.yaml"), "controller")

@@ -22,11 +22,12 @@ from hypothesis import given, settings, strategies as st
 
 from av_plant_sim.plants import (BicyclePlant, CommonRoadPlant, DelayedPlant, default_substeps, equivalent_vehicle,
                                  make_plant)
-from av_plant_sim.vehicle import Plant, PlantDomainError, rk4_step
-from lpv_mpc_av.params import (PLANT_MODELS, ParameterError, PlantConfig, VehicleParams, plant_config,
+from av_foundation.model import rk4_step
+from av_plant_sim.vehicle import Plant, PlantDomainError
+from av_foundation.params import (PLANT_MODELS, ParameterError, PlantConfig, VehicleParams, plant_config,
                                thesis_preset)
-from lpv_mpc_controller import model
-from lpv_mpc_controller.prediction import JAC_A, JAC_B, LPV_A, LPV_B
+from av_foundation import model
+from av_foundation.linearisation import JAC_A, JAC_B, LPV_A, LPV_B
 
 V = VehicleParams()
 P = model.params_tuple(V)
@@ -369,7 +370,7 @@ def test_sim_cli_runs_on_commonroad_st(tmp_path, capsys):
 
 def test_simulate_default_plant_unchanged_and_plants_differ():
     from lpv_mpc_av.sim import simulate
-    from reference_publisher.references import make_reference
+    from av_foundation.references import make_reference
     ref = make_reference("u_shape")
     cfg = thesis_preset("u_shape", "lpv")
     a = simulate(ref, cfg, duration=6.0)
@@ -381,7 +382,7 @@ def test_simulate_default_plant_unchanged_and_plants_differ():
 
 def test_pso_objective_on_a_plant_pickles_and_runs_in_a_process_pool():
     from lpv_mpc_av.parallel import ProcessPoolEvaluator
-    from lpv_mpc_av.params import THESIS_WEIGHTS
+    from av_foundation.params import THESIS_WEIGHTS
     from lpv_mpc_av.tune import ClosedLoopFitness
     obj = ClosedLoopFitness("ramp", thesis_preset("ramp", "lpv"), duration=3.0, plant=plant_config("cr-st", "2"))
     assert pickle.loads(pickle.dumps(obj)) == obj

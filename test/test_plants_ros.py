@@ -12,10 +12,10 @@ import domains
 pytest.importorskip("rclpy")
 
 from av_plant_sim.node import read_trajectory  # noqa: E402
-from lpv_mpc_av import params as P  # noqa: E402
+from av_foundation import params as P  # noqa: E402
 from lpv_mpc_av.ros_run import run_closed_loop  # noqa: E402
 from lpv_mpc_av.sim import simulate  # noqa: E402
-from reference_publisher.references import make_reference  # noqa: E402
+from av_foundation.references import make_reference  # noqa: E402
 
 
 def domain(offset: int) -> int:

@@ -4,10 +4,11 @@ import math
 import numpy as np
 import pytest
 
-from lpv_mpc_av.msg_math import wire_yaw
-from reference_publisher.references import ReferenceError, UShape, load_csv_path, make_reference
-from reference_publisher.sampling import (EXTRAPOLATED, IN_PAST, WaypointError, Waypoints,
-                                          horizon_reference, sample_waypoints)
+from av_foundation.msg_math import wire_yaw
+from av_foundation.references import ReferenceError, UShape, load_csv_path, make_reference
+from av_foundation.waypoints import EXTRAPOLATED, IN_PAST, WaypointError, Waypoints
+from lpv_mpc_controller.horizon import horizon_reference
+from reference_publisher.sampling import sample_waypoints
 
 
 def test_ramp_and_parabola_follow_spec_equations():

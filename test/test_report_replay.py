@@ -6,7 +6,6 @@ recorded command exactly (through a fresh controller node, and offline), and dam
 give one-line errors.
 """
 import json
-import os
 import shutil
 
 import pytest
@@ -14,9 +13,9 @@ import pytest
 import domains
 
 from lpv_mpc_av import cli
-from lpv_mpc_av.params import thesis_preset
+from av_foundation.params import thesis_preset
 from lpv_mpc_av.sim import simulate
-from reference_publisher.references import make_reference
+from av_foundation.references import make_reference
 
 SCENARIO, DURATION = "parabola", 12.0
 NUMERIC = ("cross_track_rms_m", "cross_track_max_m", "position_rms_m", "position_max_m", "heading_rms_deg",

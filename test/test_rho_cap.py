@@ -9,10 +9,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from lpv_mpc_av.params import MPCSettings, ParameterError, thesis_preset
+from av_foundation.params import MPCSettings, ParameterError, thesis_preset
 from lpv_mpc_av.sim import simulate
 from lpv_mpc_controller import core as core_mod
-from reference_publisher.references import make_reference
+from av_foundation.references import make_reference
 
 
 def _rhos_after_steps(cap: int, monkeypatch):

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from av_plant_sim.plants import make_plant
-from lpv_mpc_av import params as P
+from av_foundation import params as P
 from lpv_mpc_av.sim import simulate
 from lpv_mpc_controller.core import ControllerCore
 from lpv_mpc_controller.delay import DelayCompensator
 from lpv_mpc_controller.mpc import MPC
-from reference_publisher.references import Reference, ReferenceSample
+from av_foundation.references import Reference, ReferenceSample
 
 TS_NS = 50_000_000
 
@@ -206,7 +206,7 @@ def test_the_vy_reference_follows_the_yaw_disturbance_to_a_steady_state():
     """ControllerCore._disturbed_vy_reference: at the reference's Vx (straight, r = 0) the sideslip
     it asks, with the steering that cancels the net lateral force, balances the yaw disturbance:
     Vy' = 0 and psidot' = 0 in the model plus d (to the small-angle cos delta)."""
-    from lpv_mpc_controller import model
+    from av_foundation import model
     cfg = P.default_controller_config().replace(mpc=dataclasses.replace(P.default_controller_config().mpc,
                                                                        disturbance_gain=0.5))
     core = ControllerCore(cfg)

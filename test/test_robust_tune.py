@@ -17,9 +17,9 @@ from av_plant_sim.plants import commonroad_parameters, equivalent_vehicle, make_
 from lpv_mpc_av import cli
 from lpv_mpc_av.ensemble import latin_hypercube, parse_ensemble
 from lpv_mpc_av.parallel import PartedObjective, ProcessPoolEvaluator, SerialEvaluator
-from lpv_mpc_av.params import ParameterError, PlantConfig, VehicleParams, load_weights, plant_config
+from av_foundation.params import ParameterError, PlantConfig, VehicleParams, load_weights, plant_config
 from lpv_mpc_av.pso import ParticleSwarm
-from lpv_mpc_av.tune import (DIVERGED_PENALTY, LOWER, UPPER, RobustFitness, configure_parser, objective_of,
+from lpv_mpc_av.tune import (LOWER, UPPER, RobustFitness, configure_parser, objective_of,
                              robust_cost, tune)
 
 SPEC = "linear;cr-st:1,2;linear:mass=0.8..1.2,cornering=0.8..1.2,servo_tau=0..0.1,delay=0..0.1;samples=4;seed=1"
@@ -276,7 +276,7 @@ def test_crosstrack_and_steering_rate_weights_add_their_integrals(tmp_path, seri
     from lpv_mpc_av import metrics as M
     from lpv_mpc_av.sim import simulate
     from lpv_mpc_av.tune import ClosedLoopFitness
-    from reference_publisher.references import make_reference
+    from av_foundation.references import make_reference
     obj, _, _ = objective_of(args_for(tmp_path, "--crosstrack-weight", "7.5"))
     assert obj.crosstrack_weight == 7.5 and all(obj.member(j).crosstrack_weight == 7.5 for j in range(obj.n_parts))
     x = np.array([3.0, 0.5, 1.0, 0.1, 10.0, 10.0, 0.5, 0.5])
@@ -346,7 +346,7 @@ def test_a_tune_stays_inside_widened_bounds_and_resume_checks_them(tmp_path):
 
 
 def _write_w(tmp_path, x):
-    from lpv_mpc_av.params import Weights
+    from av_foundation.params import Weights
     from lpv_mpc_av.tune import weights_yaml
     f = tmp_path / "w.yaml"
     f.write_text(weights_yaml(Weights.from_vector(x)))
@@ -381,7 +381,7 @@ def test_initial_preset_weights_are_a_particle(tmp_path):
 
 
 def test_shipped_robust_weights_load_by_name():
-    from lpv_mpc_av.params import config_path, shipped_weights
+    from av_foundation.params import config_path, shipped_weights
     assert "robust" in shipped_weights()
     path = config_path("weights/robust.yaml")
     w = load_weights("robust")

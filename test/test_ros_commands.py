@@ -30,15 +30,15 @@ from ros_support import SpinningNode  # noqa: E402
 
 from av_plant_sim.node import read_trajectory  # noqa: E402
 from av_plant_sim.vehicle import Plant  # noqa: E402
-from lpv_mpc_av import commands as K  # noqa: E402
-from lpv_mpc_av import params as P  # noqa: E402
+from av_foundation.ros import commands as K  # noqa: E402
+from av_foundation import params as P  # noqa: E402
 from lpv_mpc_av import procs  # noqa: E402
-from lpv_mpc_av import ros_conv as C  # noqa: E402
-from lpv_mpc_av.msg_math import NS_PER_S  # noqa: E402
+from av_foundation.ros import conv as C  # noqa: E402
+from av_foundation.msg_math import NS_PER_S  # noqa: E402
 from lpv_mpc_av.ros_run import controller_params, run_closed_loop  # noqa: E402
 from lpv_mpc_av.sim import simulate  # noqa: E402
 from lpv_mpc_controller.core import ControllerCore  # noqa: E402
-from reference_publisher.references import make_reference  # noqa: E402
+from av_foundation.references import make_reference  # noqa: E402
 
 TYPES = (K.ACKERMANN, K.AUTOWARE)
 BUILD_HINT = "build it with: python -m lpv_mpc_av.tools.build_interfaces <venv> (make venv does)"

@@ -16,8 +16,8 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 from test_ros_nodes import NS_PER_S, Probe, domain, on_path_state, start_node, straight_path, wait_for  # noqa: E402
 
-from lpv_mpc_av import ros_conv as C  # noqa: E402
-from lpv_mpc_av.params import default_controller_config  # noqa: E402
+from av_foundation.ros import conv as C  # noqa: E402
+from av_foundation.params import default_controller_config  # noqa: E402
 from lpv_mpc_controller.core import ControllerCore  # noqa: E402
 
 TS = 50_000_000

@@ -8,7 +8,6 @@ the U-shape, over the full runs.
 A real-time run of 20 s at 20 Hz completes with a step per tick (deadline misses are reported, not asserted:
 they depend on the machine's load; per-step figures on controller/debug).
 """
-import os
 import time
 
 import numpy as np
@@ -20,10 +19,10 @@ rclpy = pytest.importorskip("rclpy")
 from ros_support import SpinningNode  # noqa: E402
 
 from av_plant_sim.node import read_trajectory, trajectory_info  # noqa: E402
-from lpv_mpc_av import params as P  # noqa: E402
+from av_foundation import params as P  # noqa: E402
 from lpv_mpc_av.ros_run import controller_params, run_closed_loop  # noqa: E402
 from lpv_mpc_av.sim import simulate  # noqa: E402
-from reference_publisher.references import make_reference  # noqa: E402
+from av_foundation.references import make_reference  # noqa: E402
 
 SCENARIOS = ("ramp", "parabola", "u_shape")
 CROSS_TRACK_LIMIT = {"ramp": 0.01, "parabola": 0.01, "u_shape": 0.15}
@@ -97,7 +96,7 @@ class DiagnosticsListener(SpinningNode):
     def setup(self):
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from lpv_mpc_av.ros_conv import diagnostic_values
+        from av_foundation.ros.conv import diagnostic_values
         self.values = []
         self.node.create_subscription(
             DiagnosticArray, "/controller/debug", lambda m: self.values.extend(diagnostic_values(m)),

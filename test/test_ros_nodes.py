@@ -28,8 +28,8 @@ rclpy = pytest.importorskip("rclpy")
 from ros_support import SpinningNode  # noqa: E402
 
 from lpv_mpc_av import procs  # noqa: E402
-from lpv_mpc_av.msg_math import NS_PER_S  # noqa: E402
-from lpv_mpc_av.params import THESIS_WEIGHTS  # noqa: E402
+from av_foundation.msg_math import NS_PER_S  # noqa: E402
+from av_foundation.params import THESIS_WEIGHTS  # noqa: E402
 
 LIB = os.path.join(sys.prefix, "lib", "lpv_mpc_av")
 
@@ -62,7 +62,7 @@ class Probe(SpinningNode):
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
 
-        from lpv_mpc_av import ros_conv as C
+        from av_foundation.ros import conv as C
         self.C = C
         deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

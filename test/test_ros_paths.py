@@ -11,7 +11,6 @@ controller's /reference/path subscription is volatile; while it asks for transie
 current node), a volatile publisher would not match it, so the test then publishes latched.
 """
 import json
-import os
 import threading
 import time
 
@@ -26,11 +25,11 @@ from ros_support import SpinningNode  # noqa: E402
 from path_shapes import lemniscate  # noqa: E402
 
 from av_plant_sim.node import read_trajectory  # noqa: E402
-from lpv_mpc_av import params as P  # noqa: E402
+from av_foundation import params as P  # noqa: E402
 from lpv_mpc_av import procs  # noqa: E402
 from lpv_mpc_av.metrics import cross_track  # noqa: E402
 from lpv_mpc_av.sim import simulate  # noqa: E402
-from reference_publisher.references import make_reference  # noqa: E402
+from av_foundation.references import make_reference  # noqa: E402
 
 
 def domain(offset: int) -> int:
@@ -48,7 +47,7 @@ class PathPublisher(SpinningNode):
 
     def setup(self):
         from nav_msgs.msg import Path
-        from lpv_mpc_av import ros_conv as C
+        from av_foundation.ros import conv as C
         self.C = C
         self.Path = Path
         self.pub = None

@@ -34,12 +34,12 @@ from ros_support import SpinningNode  # noqa: E402
 
 from av_plant_sim.node import read_trajectory  # noqa: E402
 from lpv_mpc_av import launch_spec, procs  # noqa: E402
-from lpv_mpc_av import params as P  # noqa: E402
-from lpv_mpc_av.bag import topics as T  # noqa: E402
-from lpv_mpc_av.msg_math import NS_PER_S  # noqa: E402
+from av_foundation import params as P  # noqa: E402
+from av_foundation.ros import topics as T  # noqa: E402
+from av_foundation.msg_math import NS_PER_S  # noqa: E402
 from lpv_mpc_av.ros_run import run_closed_loop  # noqa: E402
 from lpv_mpc_av.sim import simulate  # noqa: E402
-from reference_publisher.references import make_reference  # noqa: E402
+from av_foundation.references import make_reference  # noqa: E402
 
 LIB = os.path.join(sys.prefix, "lib", "lpv_mpc_av")
 SHARE_CONFIG = os.path.join(sys.prefix, "share", "lpv_mpc_av", "config")
@@ -83,7 +83,7 @@ class Watch(SpinningNode):
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Header
 
-        from lpv_mpc_av import ros_conv as C
+        from av_foundation.ros import conv as C
         self.C = C
         deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

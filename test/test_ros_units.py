@@ -9,11 +9,11 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
-from lpv_mpc_av import params as P  # noqa: E402
-from lpv_mpc_av import ros_conv as C  # noqa: E402
-from lpv_mpc_av import ros_params as RP  # noqa: E402
-from lpv_mpc_av.msg_math import measure_state, wire_yaw_array  # noqa: E402
-from reference_publisher.references import make_reference  # noqa: E402
+from av_foundation import params as P  # noqa: E402
+from av_foundation.ros import conv as C  # noqa: E402
+from av_foundation.ros import params as RP  # noqa: E402
+from av_foundation.msg_math import measure_state, wire_yaw_array  # noqa: E402
+from av_foundation.references import make_reference  # noqa: E402
 from reference_publisher.sampling import sample_waypoints  # noqa: E402
 
 

@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from lpv_mpc_av import cli
-from lpv_mpc_av.params import THESIS_WEIGHTS, load_weights, thesis_preset
+from av_foundation.params import THESIS_WEIGHTS, load_weights, thesis_preset
 from lpv_mpc_av.tune import DIVERGED_PENALTY, INVALID_PENALTY, ClosedLoopFitness, configure_parser, tune
 
 

@@ -6,7 +6,7 @@ from .errors import (BagCorruptError, BagError, BagExistsError, BagNotFoundError
                      BagTruncatedError, MetadataError, MissingTopicsError,
                      UnknownMessageTypeError)
 from .qos import QosProfile
-from .topics import DEFAULT_TOPICS, LATCHED, TOPIC_TYPES
+from av_foundation.ros.topics import DEFAULT_TOPICS, LATCHED, TOPIC_TYPES
 
 __all__ = [
     "BagCorruptError", "BagError", "BagExistsError", "BagNotFoundError", "BagTruncatedError",

@@ -11,7 +11,7 @@ Relative names are resolved against the run's namespace (``/car1`` -> ``/car1/ve
 """
 from __future__ import annotations
 
-from . import topics as T
+from av_foundation.ros import topics as T
 
 MODES = ("lockstep", "realtime")
 START = "vehicle/start"

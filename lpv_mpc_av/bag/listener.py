@@ -14,7 +14,7 @@ import json
 import sys
 import time
 
-from .topics import TOPIC_TYPES
+from av_foundation.ros.topics import TOPIC_TYPES
 
 
 def main(argv=None) -> int:
@@ -30,7 +30,8 @@ def main(argv=None) -> int:
     from rclpy.parameter import Parameter
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-    from .rosutil import StopFlag, message_class
+    from av_foundation.ros.runtime import StopFlag
+    from .rosutil import message_class
 
     stop = StopFlag().install()  # SIGINT/SIGTERM: print what arrived, then exit 0
     from rclpy.signals import SignalHandlerOptions

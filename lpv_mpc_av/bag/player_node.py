@@ -25,7 +25,7 @@ from rclpy.node import Node
 
 from .errors import BagCorruptError, BagError, BagNotFoundError, MissingTopicsError
 from .mcapscan import scan_mcap
-from .topics import CLOCK
+from av_foundation.ros.topics import CLOCK
 
 NS = 1_000_000_000
 
@@ -357,7 +357,8 @@ def _run(args, rclpy_argv) -> int:
     import rclpy
     from rclpy.logging import get_logger
 
-    from .rosutil import StopFlag, init_rclpy, message_class
+    from av_foundation.ros.runtime import StopFlag, init_rclpy
+    from .rosutil import message_class
 
     if args.rate <= 0:
         raise BagError(f"--rate must be positive, not {args.rate}")
@@ -411,7 +412,7 @@ def _from_rosbags_qos(offers):
 
 
 def main(argv=None) -> int:
-    from .rosutil import executable_main
+    from av_foundation.ros.runtime import executable_main
     return executable_main("player", __doc__, configure_parser, run, argv)
 
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import metadata as md_mod
-from . import topics as T
+from av_foundation.ros import topics as T
 from .errors import (BagCorruptError, BagError, BagNotFoundError, BagTruncatedError,
                      MissingTopicsError, UnknownMessageTypeError)
 
@@ -125,7 +125,7 @@ def _stamp_ns(header) -> int:
 
 
 def _yaw(q) -> float:
-    from ..msg_math import quat_to_yaw
+    from av_foundation.msg_math import quat_to_yaw
     return quat_to_yaw(q.x, q.y, q.z, q.w)
 
 

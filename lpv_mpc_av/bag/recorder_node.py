@@ -7,7 +7,7 @@ Subscriptions are raw (serialized CDR) with a deep history. As rosbag2 does, eac
 time is its receive time (the node clock when use_sim_time, else the DDS receive timestamp) and
 its publish time the publisher's send time (the DDS source timestamp). Topic names are resolved
 against the recorder's namespace (``--ros-args -r __ns:=/car1`` records /car1/vehicle/state ...).
-The run contract's topics (lpv_mpc_av.bag.topics) are subscribed at start-up with the contract's
+The run contract's topics (av_foundation.ros.topics) are subscribed at start-up with the contract's
 QoS (reliable; transient local for the latched topics: reference/full_path, reference/path,
 vehicle/start, so that what was published before the recorder was up is still delivered), so
 nothing published after the recorder is up is missed; their bag channels are registered when the first publisher is seen,
@@ -36,9 +36,9 @@ from collections import Counter
 
 from rclpy.node import Node
 
-from . import topics as T
+from av_foundation.ros import topics as T
 from .errors import BagError, UnknownMessageTypeError
-from .topics import ALL_EXCLUDED, DEFAULT_TOPICS, TOPIC_TYPES
+from av_foundation.ros.topics import ALL_EXCLUDED, DEFAULT_TOPICS, TOPIC_TYPES
 
 DEFAULT_DEPTH = 2000
 DEFAULT_CHUNK_DURATION_S = 0.25
@@ -388,7 +388,7 @@ def run(args, rclpy_argv=None) -> int:
     import rclpy
     from rclpy.parameter import Parameter
 
-    from .rosutil import StopFlag, init_rclpy, make_executor
+    from av_foundation.ros.runtime import StopFlag, init_rclpy, make_executor
     from .writer import BagWriter
 
     stop = StopFlag().install()
@@ -472,7 +472,7 @@ def run(args, rclpy_argv=None) -> int:
 
 
 def main(argv=None) -> int:
-    from .rosutil import executable_main
+    from av_foundation.ros.runtime import executable_main
     return executable_main("recorder", __doc__, configure_parser, run, argv)
 
 

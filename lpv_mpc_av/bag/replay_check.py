@@ -25,7 +25,7 @@ import time
 import numpy as np
 import yaml
 
-from . import topics as T
+from av_foundation.ros import topics as T
 from .errors import BagCorruptError, BagError
 
 CUSTOM_PARAMS_KEY = "lpv_mpc_av.controller_params"
@@ -75,7 +75,7 @@ def bag_scenario(bag_dir) -> str | None:
 
 
 def controller_params(bag_dir, params_file=None) -> dict:
-    from lpv_mpc_av.params import config_path, load_ros_params
+    from av_foundation.params import config_path, load_ros_params
     if params_file:
         return dict(load_ros_params(params_file, "controller"))
     return bag_controller_params(bag_dir) or dict(load_ros_params(config_path("controller.yaml"), "controller"))
@@ -138,9 +138,9 @@ def replay_schedule(bag_dir, params: dict):
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
-    from lpv_mpc_av.msg_math import join_ns
-    from lpv_mpc_av.params import controller_config_from_params
-    from lpv_mpc_av.ros_conv import decode_path
+    from av_foundation.msg_math import join_ns
+    from av_foundation.params import controller_config_from_params
+    from av_foundation.ros.conv import decode_path
 
     from .contract import bag_topic
     from .reader import read_bag
@@ -194,8 +194,8 @@ def replay_schedule(bag_dir, params: dict):
 # ------------------------------------------------------------------ offline (no ROS)
 def replay_offline(bag_dir, params: dict) -> dict[int, np.ndarray]:
     """Feed the bag's states and reference windows to ControllerCore in log-time order."""
-    from lpv_mpc_av.msg_math import quat_to_yaw
-    from lpv_mpc_av.params import controller_config_from_params
+    from av_foundation.msg_math import quat_to_yaw
+    from av_foundation.params import controller_config_from_params
     from lpv_mpc_controller.core import ControllerCore
     cfg = controller_config_from_params({k: v for k, v in params.items()})
     core = ControllerCore(cfg)
@@ -227,7 +227,7 @@ def replay_ros(bag_dir, params: dict, *, timeout_s: float, domain_id: int | None
     from sensor_msgs.msg import JointState
 
     from lpv_mpc_av import procs
-    from lpv_mpc_av.msg_math import join_ns, split_ns
+    from av_foundation.msg_math import join_ns, split_ns
 
     schedule = replay_schedule(bag_dir, params)
     env = procs.ros_env(domain_id)
@@ -240,7 +240,6 @@ def replay_ros(bag_dir, params: dict, *, timeout_s: float, domain_id: int | None
     pfile = log_dir / "replay_controller.yaml"
     pfile.write_text(yaml.safe_dump({"controller": {"ros__parameters": params}}, sort_keys=False))
     got: dict[int, np.ndarray] = {}
-    import os
     old = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", *procs.profile_variables(env), "RMW_IMPLEMENTATION")}
     os.environ.update({k: env[k] for k in old})
     ctx = rclpy.Context()

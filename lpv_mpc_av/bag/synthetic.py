@@ -20,7 +20,7 @@ import math
 import sys
 import time
 
-from . import topics as T
+from av_foundation.ros import topics as T
 
 NS = 1_000_000_000
 START = "vehicle/start"  # contract item 1 (std_msgs/msg/Header, latched)
@@ -79,7 +79,7 @@ def main(argv=None) -> int:
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Header
 
-    from ..msg_math import split_ns, sec_to_ns, yaw_to_quat
+    from av_foundation.msg_math import split_ns, sec_to_ns, yaw_to_quat
 
     rclpy.init()
     node = rclpy.create_node("synthetic_run")

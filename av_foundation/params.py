@@ -225,7 +225,7 @@ THESIS_WEIGHTS = {
 
 CONTROLLERS = ("lpv", "lpv-thesis", "ltv", "lti", "nmpc")
 ODOMETRY_TWIST = ("auto", "measured", "estimated")  # lpv_mpc_controller/odometry.py
-# the prediction's discretisation of each step's frozen model (lpv_mpc_controller.model.discretise,
+# the prediction's discretisation of each step's frozen model (av_foundation.model.discretise,
 # docs/prediction.md); euler is the thesis's
 DISCRETISATIONS = ("euler", "rk4", "zoh")
 DISCRETISATION_DOC = ("discretisation of the prediction over one step: euler (Ad = I + Ts A, the thesis's) | rk4 "

@@ -1,4 +1,4 @@
-"""ROS parameters of the nodes, declared from the validated dataclasses in :mod:`lpv_mpc_av.params`,
+"""ROS parameters of the nodes, declared from the validated dataclasses in :mod:`av_foundation.params`,
 and the nodes' shared life cycle (init, spin, clean SIGINT/SIGTERM, exit codes).
 
 Each parameter gets a ParameterDescriptor whose description and FloatingPointRange/IntegerRange
@@ -14,7 +14,7 @@ import gc
 import sys
 from dataclasses import dataclass
 
-from lpv_mpc_av import params as P
+from av_foundation import params as P
 
 EXIT_OK = 0
 EXIT_RUNTIME = 1
@@ -204,7 +204,7 @@ def weights_from_parameters(parameters, current: P.Weights) -> P.Weights | None:
 
 
 # ------------------------------------------------------------------ life cycle
-from lpv_mpc_av.bag.rosutil import StopFlag  # noqa: E402  (shared with the recorder and player)
+from av_foundation.ros.runtime import StopFlag  # noqa: E402  (shared with the recorder and player)
 
 
 def make_executor(context):

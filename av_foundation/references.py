@@ -202,7 +202,7 @@ class SplinePath(Reference):
 
 class UntimedPath(Reference):
     """Untimed waypoints (X, Y): a geometric path whose speed the controller plans itself
-    (:mod:`reference_publisher.path_following`, docs/paths.md).
+    (:mod:`av_foundation.path_plan`, docs/paths.md).
 
     The controller receives :meth:`untimed_waypoints` (all stamps zero, as a planner's
     nav_msgs/Path); :meth:`sample` gives the planned trajectory from the path's start at the
@@ -215,9 +215,9 @@ class UntimedPath(Reference):
                  sim_time=None, ts: float = 0.05, horizon: int = 30):
         import dataclasses
 
-        from lpv_mpc_av.params import Constraints, ParameterError, PathSettings
-        from reference_publisher.path_following import plan_path
-        from reference_publisher.sampling import WaypointError, untimed_waypoints
+        from av_foundation.params import Constraints, ParameterError, PathSettings
+        from av_foundation.path_plan import plan_path
+        from av_foundation.waypoints import WaypointError, untimed_waypoints
         self.x = np.array(x, dtype=float)
         self.y = np.array(y, dtype=float)
         if self.x.ndim != 1 or self.x.shape != self.y.shape:

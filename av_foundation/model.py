@@ -21,7 +21,7 @@ The functions are written on plain floats with numpy's ``sin``/``cos`` and no br
 compiled with numba (``njit``, ``cache=True``) where numba is present: the plant's RK4 and the
 MPC's kernels call the compiled versions, and the same source, called uncompiled on arrays
 (:func:`vectorised`), gives the numpy reference path of the MPC and
-:mod:`lpv_mpc_controller.prediction`. The numpy path therefore checks the kernels' condensing
+:mod:`av_foundation.linearisation`. The numpy path therefore checks the kernels' condensing
 and QP assembly against the same model, and the tests check the model's derivations against
 each other (LPV form and Jacobian against :func:`rhs`).
 
@@ -30,41 +30,13 @@ Jacobian has the same two constants.
 """
 from __future__ import annotations
 
-import os
-import types
-
 import numpy as np
 from numpy import cos, sin
 
-try:  # pragma: no cover - which branch runs depends on the machine
-    if os.environ.get("LPV_MPC_KERNELS", "numba") == "numpy":
-        raise ImportError("numpy path selected by LPV_MPC_KERNELS=numpy")
-    import numba
-    COMPILED = True
-except ImportError:
-    numba = None
-    COMPILED = False
-
-
-def _jit(fn):
-    return numba.njit(cache=True, nogil=True)(fn) if COMPILED else fn
-
-
-def vectorised(fn):
-    """The uncompiled source of a model function: the same expressions, callable on numpy arrays
-    (model functions it calls are taken uncompiled too)."""
-    py = getattr(fn, "py_func", None)
-    if py is None:
-        return fn
-    g = dict(py.__globals__)
-    for k, v in py.__globals__.items():
-        if getattr(v, "py_func", None) is not None:
-            g[k] = v.py_func
-    return types.FunctionType(py.__code__, g, py.__name__, py.__defaults__, py.__closure__)
-
+from av_foundation.compiled import COMPILED, jit as _jit, vectorised  # noqa: F401
 
 def params_tuple(p) -> tuple:
-    """``P = (m, Iz, Cf, Cr, lf, lr, mu g)`` of a :class:`lpv_mpc_av.params.VehicleParams`."""
+    """``P = (m, Iz, Cf, Cr, lf, lr, mu g)`` of a :class:`av_foundation.params.VehicleParams`."""
     return (float(p.mass), float(p.inertia_z), float(p.cornering_front), float(p.cornering_rear),
             float(p.lf), float(p.lr), float(p.mu * p.g))
 
@@ -220,7 +192,7 @@ def rk4_clamped(x0, x1, x2, x3, x4, x5, delta, a, h, vx_min, P):
 #          Taylor series (scaled to ||A Ts / 2^s||_1 <= 0.5: truncation below 2e-14).
 # Only the top six rows of M's powers are non-zero (the last three rows of M are), and the top
 # six rows of expm(M Ts) are [Ad, Bd, cd]: every product below is (6 x 6) times (6 x 9).
-DISCRETISATIONS = ("euler", "rk4", "zoh")  # codes 0, 1, 2 (lpv_mpc_av.params lists the same)
+DISCRETISATIONS = ("euler", "rk4", "zoh")  # codes 0, 1, 2 (av_foundation.params lists the same)
 ZOH_DEGREE = 12
 ZOH_THETA = 0.5
 
@@ -352,3 +324,20 @@ def discretise_arrays(A, B, c, ts, method):
         T2 = Z + T[:, :, :6] @ T
         T = np.where(sq[:, None, None], T2, T)
     return T[:, :, :6].copy(), T[:, :, 6:8].copy(), T[:, :, 8].copy()
+
+
+# Vector forms of the same functions, on a state x, an input u and a VehicleParams p
+
+def dynamics(x, u, p) -> tuple:
+    """Continuous dynamics f(x, u) of SPEC.md (:func:`rhs` on a state and input vector), as plain floats."""
+    return rhs(float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(u[0]), float(u[1]),
+                     params_tuple(p))
+
+
+def rk4_step(x, u, dt: float, p, substeps: int = 1) -> tuple:
+    """Integrate ``substeps`` classical RK4 steps of size dt/substeps with u held (ZOH).
+
+    :func:`rk4`, compiled where numba is present (the closed loop calls
+    it 2,800 times per U-shape run)."""
+    return rk4(float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]), float(x[5]),
+                     float(u[0]), float(u[1]), float(dt), int(substeps), params_tuple(p))

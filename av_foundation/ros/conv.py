@@ -1,6 +1,6 @@
 """Message <-> core conversions: the only module that knows the message layouts of a run.
 
-Every number that crosses a topic goes through :mod:`lpv_mpc_av.msg_math` exactly as the
+Every number that crosses a topic goes through :mod:`av_foundation.msg_math` exactly as the
 ROS-free closed loop (:mod:`lpv_mpc_av.sim`) sends it, so a lock-step run over DDS reproduces
 ``simulate()`` bit for bit:
 
@@ -26,10 +26,10 @@ from nav_msgs.msg import Odometry, Path
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from lpv_mpc_av.bag.topics import (ACCEL_NAME, CLOCK, COMMAND, DIAGNOSTICS, FULL_PATH, PREDICTED, REFERENCE,
+from av_foundation.ros.topics import (ACCEL_NAME, CLOCK, COMMAND, DIAGNOSTICS, FULL_PATH, PREDICTED, REFERENCE,
                                    STATE, STEERING_NAME)
-from lpv_mpc_av.msg_math import QUAT_NORM_TOL, join_ns, quat_norm_error, quat_to_yaw, split_ns, yaw_to_quat
-from reference_publisher.sampling import Waypoints
+from av_foundation.msg_math import QUAT_NORM_TOL, join_ns, quat_norm_error, quat_to_yaw, split_ns, yaw_to_quat
+from av_foundation.waypoints import Waypoints
 
 __all__ = ["STATE", "COMMAND", "REFERENCE", "FULL_PATH", "PREDICTED", "DIAGNOSTICS", "CLOCK",
            "COMMAND_NAMES", "MAP_FRAME", "BASE_FRAME", "ConversionError",

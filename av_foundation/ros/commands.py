@@ -1,7 +1,7 @@
 """The command message types the controller publishes and the plant takes (``command_type``).
 
 - ``joint_state`` (default): sensor_msgs/JointState, name = [steering_angle, acceleration],
-  position = [delta rad, a m/s^2] (:func:`lpv_mpc_av.ros_conv.command_msg`).
+  position = [delta rad, a m/s^2] (:func:`av_foundation.ros.conv.command_msg`).
 - ``ackermann``: ackermann_msgs/AckermannDriveStamped.
 - ``autoware``: autoware_control_msgs/Control.
 
@@ -9,7 +9,7 @@ What goes into each field is computed here without ROS, from the MPC's plan
 (:func:`planned_command`, then :func:`ackermann_fields` / :func:`autoware_fields`, plain dicts);
 the message objects are built by :class:`CommandPublisher` / :func:`command_reader` in the nodes.
 A message package is imported only when its type is selected; when it is not installed the node
-stops with a :class:`~lpv_mpc_av.ros_params.ConfigError` naming the package (exit code 2).
+stops with a :class:`~av_foundation.ros.params.ConfigError` naming the package (exit code 2).
 Field meanings, units and stamps: docs/commands.md.
 """
 from __future__ import annotations
@@ -18,7 +18,7 @@ import importlib
 import math
 from dataclasses import dataclass
 
-from lpv_mpc_av.msg_math import join_ns, split_ns
+from av_foundation.msg_math import join_ns, split_ns
 
 JOINT_STATE, ACKERMANN, AUTOWARE = "joint_state", "ackermann", "autoware"
 COMMAND_TYPES = (JOINT_STATE, ACKERMANN, AUTOWARE)
@@ -37,7 +37,7 @@ class CommandError(ValueError):
 
 def command_type_spec(read_only: bool = True):
     """The ``command_type`` parameter, as declared by the controller and the plant."""
-    from lpv_mpc_av.ros_params import Spec
+    from av_foundation.ros.params import Spec
     return Spec("command_type", JOINT_STATE,
                 "message type on control/command: joint_state (sensor_msgs/JointState) | ackermann "
                 "(ackermann_msgs/AckermannDriveStamped) | autoware (autoware_control_msgs/Control)"
@@ -82,9 +82,9 @@ def _usable_state(x) -> bool:
 def net_acceleration(x, delta: float, a: float, vehicle) -> float:
     """dVx/dt of the vehicle model at state x with input (delta, a). Without a usable state
     (non-finite, Vx <= 0: the model is singular there) the straight-line value a - mu g."""
-    from av_plant_sim.vehicle import rhs
+    from av_foundation.model import dynamics
     if _usable_state(x):
-        v = float(rhs(x, (delta, a), vehicle)[0])
+        v = float(dynamics(x, (delta, a), vehicle)[0])
         if math.isfinite(v):
             return v
     return float(a) - vehicle.mu * vehicle.g
@@ -161,7 +161,7 @@ def input_of(values: dict, command_type: str) -> tuple[int, tuple[float, float]]
 def message_class(command_type: str):
     """The message class of ``command_type``, imported now. ConfigError naming the missing
     package (and how to get it) when it is not installed."""
-    from lpv_mpc_av.ros_params import ConfigError
+    from av_foundation.ros.params import ConfigError
     if command_type not in MESSAGE_TYPES:
         raise ConfigError(f"command_type {command_type!r} is not one of {', '.join(COMMAND_TYPES)}")
     pkg, module, cls, apt = MESSAGE_TYPES[command_type]
@@ -237,7 +237,7 @@ class CommandPublisher:
 
     def __init__(self, node, command_type: str, topic: str, qos, frame_id: str = "base_link", vehicle=None,
                  create=None):
-        from lpv_mpc_av.params import VehicleParams
+        from av_foundation.params import VehicleParams
         self.command_type = command_type
         self.vehicle = vehicle if vehicle is not None else VehicleParams()
         self.cls = message_class(command_type)   # ConfigError when the package is missing
@@ -248,7 +248,7 @@ class CommandPublisher:
 
     def make(self, t_ns: int, u, result, x, now_ns: int, ts: float):
         if self.command_type == JOINT_STATE:
-            from lpv_mpc_av.ros_conv import command_msg
+            from av_foundation.ros.conv import command_msg
             return command_msg(t_ns, u)
         pc = planned_command(t_ns, u, result, x, ts, self.vehicle, self.last)
         self.last = pc
@@ -270,8 +270,8 @@ def command_reader(command_type: str, vehicle=None):
     message (malformed, non-finite)."""
     import numpy as np
 
-    from lpv_mpc_av import ros_conv as C
-    from lpv_mpc_av.params import VehicleParams
+    from av_foundation.ros import conv as C
+    from av_foundation.params import VehicleParams
     cls = message_class(command_type)
     if command_type == JOINT_STATE:
         return cls, lambda msg, x=None: C.command_from_msg(msg)

@@ -8,15 +8,15 @@ All functions take arrays of N operating points and return stacked matrices (N, 
 - :func:`jacobians`: the analytic Jacobian of the nonlinear right-hand side.
 - :func:`f_batch`: the nonlinear right-hand side itself, vectorised.
 
-All three are :mod:`lpv_mpc_controller.model`'s functions (the model's one definition), called
+All three are :mod:`av_foundation.model`'s functions (the model's one definition), called
 uncompiled on arrays and placed into the matrices.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from lpv_mpc_av.params import VehicleParams
-from lpv_mpc_controller import model
+from av_foundation.params import VehicleParams
+from av_foundation import model
 
 
 _rhs = model.vectorised(model.rhs)

@@ -1,0 +1,97 @@
+"""The controller's path follower: which paths it takes over from the time-indexed reference
+(untimed ones, timed ones failing :func:`av_foundation.path_plan.check_timed`), their plans and the
+vehicle's projection on them. The plans themselves: :mod:`av_foundation.path_plan` (docs/paths.md).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from av_foundation.path_plan import PathPlan, check_timed, plan_path
+from av_foundation.waypoints import INFEASIBLE_TIMED, PATH_END, UNTIMED, WaypointError, Waypoints
+
+
+def _same_path(a: Waypoints, b: Waypoints) -> bool:
+    return (a is b) or (len(a) == len(b) and np.array_equal(a.t_ns, b.t_ns) and np.array_equal(a.x, b.x)
+                        and np.array_equal(a.y, b.y))
+
+
+class PathFollower:
+    """The controller core's path follower: which paths it takes over from the time-indexed
+    reference (untimed ones, timed ones failing :func:`check_timed`), their plans, the projection.
+
+    A path equal to the one in use (the same poses re-published) keeps the plan and the projection;
+    a different one is planned anew and the vehicle is re-projected onto it near its position and
+    heading (see :meth:`PathPlan.project`)."""
+
+    def __init__(self, cfg):
+        self.settings = cfg.path
+        self.constraints = cfg.constraints
+        self.ts = cfg.mpc.ts
+        self.n = cfg.mpc.horizon
+        self.source: Waypoints | None = None
+        self.plan: PathPlan | None = None
+        self.note = ""
+        self.s = None          # arc length of the last projection (None: none on this plan)
+        self.v_ref = None      # the reference speed planned for now by the previous step
+        self.replans = 0
+
+    def reset(self) -> None:
+        """Forget the path in use, the projection and the reference speed (the next path is
+        planned anew and the vehicle projected onto it from scratch)."""
+        self.source = self.plan = self.s = self.v_ref = None
+        self.note = ""
+
+    def handles(self, wp: Waypoints) -> bool:
+        """True for a (validated) untimed path and for a timed path its stamps make infeasible."""
+        if wp.kind == UNTIMED:
+            return True
+        if wp._feasibility is None:
+            wp._feasibility = check_timed(wp, self.constraints, self.settings.feasibility_margin)
+        return not wp._feasibility.feasible
+
+    def _use(self, wp: Waypoints) -> None:
+        if self.source is not None and _same_path(self.source, wp):
+            self.source = wp
+            return
+        if wp.kind == UNTIMED:
+            plan = plan_path(wp.x, wp.y, self.settings, self.constraints, ts=self.ts, horizon=self.n)
+            note = ""
+        else:
+            # the timed path's own speeds (segment chords over stamps) as the target profile
+            seg = np.hypot(np.diff(wp.x), np.diff(wp.y))
+            keep = np.concatenate([[True], seg > 1e-6])
+            sv = np.diff(wp.t_ns[keep]).astype(float) / 1e9
+            xk, yk = wp.x[keep], wp.y[keep]
+            if xk.shape[0] < 2:
+                raise WaypointError("timed path does not move: no geometry to follow")
+            vs = np.hypot(np.diff(xk), np.diff(yk)) / sv
+            s_mid = np.cumsum(np.hypot(np.diff(xk), np.diff(yk))) - 0.5 * np.hypot(np.diff(xk), np.diff(yk))
+            plan = plan_path(xk, yk, self.settings, self.constraints, ts=self.ts, horizon=self.n,
+                             v_target=lambda s: np.interp(s, s_mid, vs), v_end=float(vs[-1]),
+                             stop_at_end=False)
+            note = wp._feasibility.message
+        self.source, self.plan, self.note = wp, plan, note
+        self.s = None
+        self.replans += 1
+
+    def horizon_reference(self, wp: Waypoints, x, psi_now: float):
+        """(ref (n, 6), flags, note) for the measured state x = [Vx, Vy, psi, psidot, X, Y]:
+        ``note`` is a warning for the diagnostics ('' when none)."""
+        self._use(wp)
+        plan = self.plan
+        self.s = plan.project(float(x[4]), float(x[5]), float(x[2]), self.s, self.settings.projection_window)
+        # the reference speed continues from the previous step's plan (across replans too), not
+        # from the measured speed: anchored on the measurement it would follow a vehicle that
+        # falls behind (drag, tyre scrub) instead of asking it to speed up. At the start: Vx.
+        v0 = float(x[0]) if self.v_ref is None else self.v_ref
+        ref, flag = plan.horizon(self.s, v0, self.n, self.ts, psi_now)
+        self.v_ref = float(ref[0, 0])
+        note = self.note
+        if note:
+            flag |= INFEASIBLE_TIMED
+        if flag & PATH_END:
+            end = (f"holding Vx = {plan.v[-1]:.2f} m/s (just above vx_min) along its last tangent: stop the "
+                   "vehicle below the controller's domain by other means" if plan.stop_at_end else
+                   f"continuing along its last tangent at {plan.v[-1]:.2f} m/s")
+            note = (note + "; " if note else "") + f"reached the end of the path ({plan.length:.1f} m): " + end
+        return ref, flag, note
