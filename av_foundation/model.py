@@ -1,4 +1,4 @@
-"""The vehicle model, defined once: the 6-state dynamic bicycle with linear tyres (SPEC.md, thesis 3.4-3.5).
+"""The vehicle model, defined once: the 6-state dynamic bicycle with linear tyres (thesis 3.4-3.5).
 
 State x = [Vx, Vy, psi, psidot, X, Y] (body velocities at the centre of gravity, yaw, yaw rate,
 CG position in the map frame), input u = [delta, a] (front steering angle, acceleration command).
@@ -329,7 +329,7 @@ def discretise_arrays(A, B, c, ts, method):
 # Vector forms of the same functions, on a state x, an input u and a VehicleParams p
 
 def dynamics(x, u, p) -> tuple:
-    """Continuous dynamics f(x, u) of SPEC.md (:func:`rhs` on a state and input vector), as plain floats."""
+    """Continuous dynamics f(x, u) (:func:`rhs` on a state and input vector), as plain floats."""
     return rhs(float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(u[0]), float(u[1]),
                      params_tuple(p))
 

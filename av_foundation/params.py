@@ -216,7 +216,7 @@ class Weights:
         return np.array(self.q + self.r, dtype=float)
 
 
-# Thesis per-scenario PSO results (SPEC.md / thesis chapter 5).
+# Thesis per-scenario PSO results (thesis chapter 5).
 THESIS_WEIGHTS = {
     "ramp": Weights(q=(32.74, 0.065, 0.863, 0.00417, 48.736, 26.912), r=(0.297, 0.846)),
     "parabola": Weights(q=(18.491, 0.09183, 1.013, 0.0016, 57.173, 16.192), r=(0.343, 0.802)),

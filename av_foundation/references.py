@@ -1,4 +1,4 @@
-"""Reference trajectories: ramp, parabola, U-shape (SPEC.md, thesis 5.2), double lane change,
+"""Reference trajectories: ramp, parabola, U-shape (thesis 5.2), double lane change,
 and user paths from CSV.
 
 Every reference is time-parametrised and answers :meth:`Reference.sample` for any times:
@@ -119,7 +119,7 @@ class Parabola(Reference):
 class UShape(Reference):
     """Straight (0,250)->(600,250), CCW semicircle r = 250 about (600,500), straight back to (0,750).
 
-    Constant 15 m/s: 1985.4 m in about 132.4 s; the closed loop runs 140 s (SPEC.md reading of
+    Constant 15 m/s: 1985.4 m in about 132.4 s; the closed loop runs 140 s (docs/scenarios reading of
     the thesis's garbled eq. 5.3 and Figure 5.15).
     """
     name = "u_shape"

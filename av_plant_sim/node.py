@@ -52,7 +52,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_policy_name_from_kind
+from rclpy.qos import qos_policy_name_from_kind
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Header
 
@@ -61,6 +61,8 @@ from av_plant_sim.vehicle import DEFAULT_SUBSTEPS, PlantDomainError
 from av_foundation.ros.commands import command_reader, command_type_spec
 from av_foundation import params as P
 from av_foundation.ros import conv as C
+from av_foundation.ros import qos as Q
+from av_foundation.ros import topics as T
 from av_foundation.ros.topics import START
 from av_foundation.msg_math import NS_PER_S
 from av_foundation.ros.params import (EXIT_OK, EXIT_RUN_FAILED, ConfigError, Spec, declare, node_main,
@@ -72,7 +74,6 @@ MODES = ("realtime", "lockstep")
 DEFAULT_MODE = "realtime"
 DEFAULT_SCENARIO = "u_shape"
 CSV_HEADER = "t_ns,Vx,Vy,psi,psidot,X,Y,delta,a"
-STATE_HISTORY = 100           # vehicle/state writer history (KEEP_LAST): 1 s at the default 100 Hz
 WAIT_LOG_PERIOD_S = 5.0       # while holding for the first command: one log line this often
 ABORT_CHECK_PERIOD_NS = NS_PER_S  # realtime: distance to the reference checked this often (lockstep: every 20 steps)
 
@@ -228,18 +229,12 @@ class PlantNode(Node):
         self.last_wait_log = self.t_up
         self.resends = 0
         qos_errors = dict(incompatible_qos=self._incompatible_qos)
-        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        # the writer keeps the last STATE_HISTORY states for readers that have not acknowledged them:
-        # a reliable subscriber (the recorder) stalled for up to a second at 100 Hz loses none
-        state_qos = QoSProfile(depth=STATE_HISTORY, reliability=ReliabilityPolicy.RELIABLE)
-        self.state_pub = self.create_publisher(Odometry, C.STATE, state_qos,
+        self.state_pub = self.create_publisher(Odometry, C.STATE, Q.offered(T.STATE),
                                                event_callbacks=PublisherEventCallbacks(**qos_errors))
-        self.start_pub = self.create_publisher(Header, START, latched,
+        self.start_pub = self.create_publisher(Header, START, Q.offered(T.START),
                                                event_callbacks=PublisherEventCallbacks(**qos_errors))
         cmd_type, self.read_command = command_reader(v["command_type"], self.vehicle)
-        self.create_subscription(cmd_type, C.COMMAND, self.on_command, reliable,
+        self.create_subscription(cmd_type, C.COMMAND, self.on_command, Q.requested(T.COMMAND),
                                  event_callbacks=SubscriptionEventCallbacks(**qos_errors))
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         start_ns = int(v["start_time_ns"])
@@ -249,8 +244,7 @@ class PlantNode(Node):
             if self.get_parameter("use_sim_time").value:
                 self.get_logger().warning("use_sim_time is true, but in lockstep the plant owns /clock: "
                                           "its stamps come from its own step counter")
-            self.clock_pub = self.create_publisher(ClockMsg, C.CLOCK, QoSProfile(
-                depth=1, reliability=ReliabilityPolicy.RELIABLE))
+            self.clock_pub = self.create_publisher(ClockMsg, C.CLOCK, Q.offered(T.CLOCK))
             self.origin_ns = start_ns or wall_origin_ns()
             self.steps = int(round(self.duration * NS_PER_S / self.ts_ns))
             self.k = 0

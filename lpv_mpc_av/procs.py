@@ -91,7 +91,7 @@ def ros_distro(environ=None) -> str | None:
 def default_profile() -> pathlib.Path:
     """The loopback-only Fast DDS profile: from the source tree or an installed share/ (a colcon
     install's through the ament index; see params.config_dirs)."""
-    from .params import config_path
+    from av_foundation.params import config_path
     return config_path("fastdds_loopback.xml")
 
 

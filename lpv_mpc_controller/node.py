@@ -45,10 +45,11 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_policy_name_from_kind
-from rclpy.qos_overriding_options import QoSOverridingOptions, QoSPolicyKind
+from rclpy.qos import DurabilityPolicy, qos_policy_name_from_kind
+from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from av_foundation.ros import conv as C
+from av_foundation.ros import qos as Q
 from av_foundation.ros import topics as T
 from av_foundation.ros.commands import CommandPublisher, command_type_spec
 from av_foundation.msg_math import NS_PER_S
@@ -78,25 +79,21 @@ PREDICTED_TOPIC = _rel(T.PREDICTED)
 DEBUG_TOPIC = _rel(getattr(T, "DEBUG", None) or getattr(T, "CONTROLLER_DEBUG", None) or "controller/debug")
 DIAGNOSTICS_TOPIC = "/diagnostics"  # absolute: the diagnostic aggregator listens there
 
-# QoS contract (docs/controller_node.md): state best effort (matches every odometry publisher),
-# path reliable + volatile (matches default-QoS and transient-local planners); both overridable.
-# (functions: rclpy's QoS overriding writes the overrides into the profile it is given)
-def state_qos() -> QoSProfile:
-    return QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT,
-                      durability=DurabilityPolicy.VOLATILE)
+# QoS contract (docs/controller_node.md, av_foundation.ros.topics): state best effort (matches
+# every odometry publisher), path reliable + volatile (matches default-QoS and transient-local
+# planners), outputs reliable; the subscriptions' QoS can be overridden.
+def state_qos():
+    return Q.requested(T.STATE)
 
 
-def path_qos() -> QoSProfile:
-    return QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
+def path_qos():
+    return Q.requested(T.REFERENCE)
 
 
-def out_qos() -> QoSProfile:
-    return QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
+def out_qos():
+    return Q.profile(T.RELIABLE)
 
 
-OVERRIDABLE = (QoSPolicyKind.HISTORY, QoSPolicyKind.DEPTH, QoSPolicyKind.RELIABILITY, QoSPolicyKind.DURABILITY)
 
 
 def node_specs() -> list[Spec]:
@@ -314,7 +311,7 @@ class ControllerNode(rclpy.node.Node):
             incompatible_qos=lambda info, t=topic: self._incompatible(t, "subscription", info))
         try:
             return self.create_subscription(msg_type, topic, callback, qos, raw=raw, event_callbacks=cb,
-                                            qos_overriding_options=QoSOverridingOptions(OVERRIDABLE))
+                                            qos_overriding_options=QoSOverridingOptions(Q.OVERRIDABLE))
         except Exception as exc:  # noqa: BLE001 - a bad qos_overrides.* value
             raise ConfigError(f"QoS override for {topic}: {exc}") from None
 
@@ -449,7 +446,7 @@ class ControllerNode(rclpy.node.Node):
             from rosgraph_msgs.msg import Clock as ClockMsg
             self.clock_sub = self.create_subscription(
                 ClockMsg, "/clock", self.on_first_clock,
-                QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True)
+                Q.requested(T.CLOCK), raw=True)
 
     def release_held(self):
         """The clock is there: judge the held states in the order they came."""

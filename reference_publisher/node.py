@@ -30,10 +30,12 @@ from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_policy_name_from_kind
+from rclpy.qos import qos_policy_name_from_kind
 from std_msgs.msg import Header
 
 from av_foundation.ros import conv as C
+from av_foundation.ros import qos as Q
+from av_foundation.ros import topics as T
 from av_foundation.ros.topics import START
 from av_foundation.msg_math import NS_PER_S
 from av_foundation.ros.params import ConfigError, Spec, declare, node_main
@@ -96,13 +98,11 @@ class ReferenceNode(Node):
         self.published = 0
         self.last_pre_now = None
         qos_errors = dict(incompatible_qos=self._incompatible_qos)
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.path_pub = self.create_publisher(Path, C.REFERENCE, latched,
+        self.path_pub = self.create_publisher(Path, C.REFERENCE, Q.offered(T.REFERENCE),
                                               event_callbacks=PublisherEventCallbacks(**qos_errors))
-        self.full_pub = self.create_publisher(Path, C.FULL_PATH, latched,
+        self.full_pub = self.create_publisher(Path, C.FULL_PATH, Q.offered(T.FULL_PATH),
                                               event_callbacks=PublisherEventCallbacks(**qos_errors))
-        self.create_subscription(Header, START, self.on_start, latched,
+        self.create_subscription(Header, START, self.on_start, Q.requested(T.START),
                                  event_callbacks=SubscriptionEventCallbacks(**qos_errors))
         self.n_full = int(self.reference.t_end * NS_PER_S // self.spacing_ns) + 1
         if self.origin_ns is not None:

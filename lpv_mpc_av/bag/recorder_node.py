@@ -50,7 +50,6 @@ DEBUG_TOPIC = "controller/debug"
 EXTRA_TYPES = {START_TOPIC: "std_msgs/msg/Header", DEBUG_TOPIC: "diagnostic_msgs/msg/DiagnosticArray"}
 # Published reliable + transient local: subscribed transient local, so that the last sample
 # published before the recorder's subscription matched is still delivered.
-RECORD_LATCHED = (T.FULL_PATH, T.REFERENCE, START_TOPIC)
 
 
 def _bare(name: str) -> str:
@@ -125,7 +124,7 @@ class RecorderNode(Node):
         types = contract_types()
         # the contract's types, with --type overrides (a command type other than JointState)
         self.contract = {self.resolve(n): t for n, t in {**types, **(type_overrides or {})}.items()}
-        self.latched = {self.resolve(n) for n in RECORD_LATCHED}
+        self.latched = {self.resolve(n) for n in T.LATCHED}
         self.topics = [self.resolve(t) for t in (topics if topics is not None else types)]
         self.record_all = record_all
         self.depth = depth

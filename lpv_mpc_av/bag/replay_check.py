@@ -222,7 +222,6 @@ def replay_ros(bag_dir, params: dict, *, timeout_s: float, domain_id: int | None
     from nav_msgs.msg import Odometry, Path
     from rclpy.duration import Duration
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
@@ -247,9 +246,9 @@ def replay_ros(bag_dir, params: dict, *, timeout_s: float, domain_id: int | None
     node = rclpy.create_node("replay_check", context=ctx)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
-    reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    from av_foundation.ros import qos as Q
+    reliable = Q.profile(T.Qos(depth=100))  # the replayed run is sent at once: keep all of it
+    latched = Q.offered(T.REFERENCE)
     cmd_topic = "/replay" + _abs(T.COMMAND)
     sub = node.create_subscription(
         JointState, cmd_topic,

@@ -74,7 +74,7 @@ def main(argv=None) -> int:
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry, Path
     from rclpy.duration import Duration
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from av_foundation.ros import qos as Q
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Header
@@ -84,10 +84,9 @@ def main(argv=None) -> int:
     rclpy.init()
     node = rclpy.create_node("synthetic_run")
     steps = int(round(args.sim_duration * args.rate))
-    reliable = QoSProfile(depth=args.depth or max(100, steps + 10),
-                          reliability=ReliabilityPolicy.RELIABLE)
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    depth = args.depth or max(100, steps + 10)
+    reliable = Q.profile(T.Qos(depth=depth))
+    latched = Q.profile(T.LATCHED_QOS)
     pubs = {T.STATE: node.create_publisher(Odometry, T.STATE, reliable)}
     if args.clock:
         pubs[T.CLOCK] = node.create_publisher(Clock, T.CLOCK, reliable)
@@ -95,9 +94,7 @@ def main(argv=None) -> int:
         pubs[T.COMMAND] = node.create_publisher(JointState, T.COMMAND, reliable)
         pubs[T.DIAGNOSTICS] = node.create_publisher(DiagnosticArray, T.DIAGNOSTICS, reliable)
         # as the reference node publishes it: reliable + transient local
-        pubs[T.REFERENCE] = node.create_publisher(Path, T.REFERENCE, QoSProfile(
-            depth=reliable.depth, reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        pubs[T.REFERENCE] = node.create_publisher(Path, T.REFERENCE, Q.profile(T.Qos(depth=depth, latched=True)))
         pubs[T.PREDICTED] = node.create_publisher(Path, T.PREDICTED, reliable)
     if not args.no_full_path:
         pubs[T.FULL_PATH] = node.create_publisher(Path, T.FULL_PATH, latched)
