@@ -35,6 +35,13 @@ from numpy import cos, sin
 
 from av_foundation.compiled import COMPILED, jit as _jit, vectorised  # noqa: F401
 
+# The state and input layout, defined once
+STATE_NAMES = ("Vx", "Vy", "psi", "psidot", "X", "Y")  # x: body velocities, yaw, yaw rate, CG position
+INPUT_NAMES = ("delta", "a")                            # u: front steering angle, acceleration command
+VX, VY, PSI, YAW_RATE, X, Y = range(6)
+STEER, ACCEL = range(2)
+N_STATES, N_INPUTS = len(STATE_NAMES), len(INPUT_NAMES)
+
 def params_tuple(p) -> tuple:
     """``P = (m, Iz, Cf, Cr, lf, lr, mu g)`` of a :class:`av_foundation.params.VehicleParams`."""
     return (float(p.mass), float(p.inertia_z), float(p.cornering_front), float(p.cornering_rear),
@@ -145,28 +152,10 @@ def jacobian(vx, vy, psi, r, delta, P):
 
 
 @_jit
-def rk4(x0, x1, x2, x3, x4, x5, delta, a, dt, substeps, P):
-    """``substeps`` classical RK4 steps of size dt / substeps of :func:`rhs` with u held (ZOH)."""
-    h = dt / substeps
-    h2, h6 = 0.5 * h, h / 6.0
-    for _ in range(substeps):
-        k10, k11, k12, k13, k14, k15 = rhs(x0, x1, x2, x3, delta, a, P)
-        k20, k21, k22, k23, k24, k25 = rhs(x0 + h2 * k10, x1 + h2 * k11, x2 + h2 * k12, x3 + h2 * k13, delta, a, P)
-        k30, k31, k32, k33, k34, k35 = rhs(x0 + h2 * k20, x1 + h2 * k21, x2 + h2 * k22, x3 + h2 * k23, delta, a, P)
-        k40, k41, k42, k43, k44, k45 = rhs(x0 + h * k30, x1 + h * k31, x2 + h * k32, x3 + h * k33, delta, a, P)
-        x0 += h6 * (k10 + 2.0 * k20 + 2.0 * k30 + k40)
-        x1 += h6 * (k11 + 2.0 * k21 + 2.0 * k31 + k41)
-        x2 += h6 * (k12 + 2.0 * k22 + 2.0 * k32 + k42)
-        x3 += h6 * (k13 + 2.0 * k23 + 2.0 * k33 + k43)
-        x4 += h6 * (k14 + 2.0 * k24 + 2.0 * k34 + k44)
-        x5 += h6 * (k15 + 2.0 * k25 + 2.0 * k35 + k45)
-    return (x0, x1, x2, x3, x4, x5)
-
-
-@_jit
 def rk4_clamped(x0, x1, x2, x3, x4, x5, delta, a, h, vx_min, P):
-    """One classical RK4 step of :func:`rhs` with Vx clamped to vx_min inside f (``nmpc``'s
-    prediction with the rk4 discretisation)."""
+    """One classical RK4 step of :func:`rhs` with Vx clamped to vx_min inside f: the one RK4 step
+    of the model (:func:`rk4` with vx_min = -inf; ``nmpc``'s prediction with the rk4
+    discretisation with the model's vx_min)."""
     h2, h6 = 0.5 * h, h / 6.0
     k10, k11, k12, k13, k14, k15 = rhs(max(x0, vx_min), x1, x2, x3, delta, a, P)
     k20, k21, k22, k23, k24, k25 = rhs(max(x0 + h2 * k10, vx_min), x1 + h2 * k11, x2 + h2 * k12,
@@ -178,6 +167,16 @@ def rk4_clamped(x0, x1, x2, x3, x4, x5, delta, a, h, vx_min, P):
     return (x0 + h6 * (k10 + 2.0 * k20 + 2.0 * k30 + k40), x1 + h6 * (k11 + 2.0 * k21 + 2.0 * k31 + k41),
             x2 + h6 * (k12 + 2.0 * k22 + 2.0 * k32 + k42), x3 + h6 * (k13 + 2.0 * k23 + 2.0 * k33 + k43),
             x4 + h6 * (k14 + 2.0 * k24 + 2.0 * k34 + k44), x5 + h6 * (k15 + 2.0 * k25 + 2.0 * k35 + k45))
+
+
+@_jit
+def rk4(x0, x1, x2, x3, x4, x5, delta, a, dt, substeps, P):
+    """``substeps`` classical RK4 steps (:func:`rk4_clamped`, unclamped) of size dt / substeps of
+    :func:`rhs` with u held (ZOH): the plant's integrator."""
+    h = dt / substeps
+    for _ in range(substeps):
+        x0, x1, x2, x3, x4, x5 = rk4_clamped(x0, x1, x2, x3, x4, x5, delta, a, h, -np.inf, P)
+    return (x0, x1, x2, x3, x4, x5)
 
 
 # ------------------------------------------------------------------ discretisation

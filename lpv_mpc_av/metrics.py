@@ -12,8 +12,6 @@ from scipy.spatial import cKDTree
 
 from av_foundation.model import dynamics
 
-STATE_NAMES = ("Vx", "Vy", "psi", "psidot", "X", "Y")
-
 
 def wrap(a):
     return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
