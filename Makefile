@@ -48,22 +48,38 @@ $(JAZZY_STAMP): setup.py setup.cfg requirements-ros-jazzy.txt package.xml $(DATA
 demo: $(STAMP)
 	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-42} $(BIN)/lpv-mpc demo --out out/demo
 
-# The whole suite on Kilted, then the ROS tests (marker `ros`, test/conftest.py) on Jazzy, less the
-# four long ones (marker `ros_long`) whose distribution-specific parts shorter tests cover.
-# LPV_MPC_TEST_DOMAIN_BASE=B keeps a suite on ROS domains B..B+39 (test/domains.py).
+# The whole suite on Kilted, then the tests marked `jazzy` on Jazzy: the ROS tests (marker `ros`)
+# less the long ones (marked `slow` instead) whose distribution-specific parts shorter tests cover.
+# Each test file sets its markers (declared in setup.cfg; test/conftest.py refuses a test file that
+# needs ROS but has no `ros` marker).
 # TEST_WORKERS pytest-xdist workers (default 2, the machine's cores; 0 = in one process): whole files
 # per worker (--dist loadfile), each worker on its own block of ROS domains (test/conftest.py).
 TEST_WORKERS ?= 2
 XDIST := $(if $(filter 0,$(TEST_WORKERS)),-p no:xdist,-n $(TEST_WORKERS) --dist loadfile)
 test: $(STAMP) $(JAZZY_STAMP)
 	$(BIN)/python -m pytest $(XDIST)
-	FASTRTPS_DEFAULT_PROFILES_FILE=$(PROFILE) $(JAZZY_BIN)/python -m pytest $(XDIST) -m "ros and not ros_long"
+	FASTRTPS_DEFAULT_PROFILES_FILE=$(PROFILE) $(JAZZY_BIN)/python -m pytest $(XDIST) -m jazzy
 
 test-kilted: $(STAMP)
 	$(BIN)/python -m pytest $(XDIST)
 
 test-jazzy: $(JAZZY_STAMP)
-	FASTRTPS_DEFAULT_PROFILES_FILE=$(PROFILE) $(JAZZY_BIN)/python -m pytest $(XDIST) -m "ros and not ros_long"
+	FASTRTPS_DEFAULT_PROFILES_FILE=$(PROFILE) $(JAZZY_BIN)/python -m pytest $(XDIST) -m jazzy
+
+# LPV_MPC_TEST_DOMAIN_BASE=B keeps a suite on ROS domains B..B+39 (test/domains.py). For the test
+# goals a set B is checked here, when make reads this file, with test/domains.py's own check (the
+# one conftest runs): a bad B stops make (exit 2) before any venv is built.
+ifneq ($(filter test test-kilted test-jazzy,$(MAKECMDGOALS)),)
+ifneq ($(strip $(LPV_MPC_TEST_DOMAIN_BASE)),)
+DOMAIN_BASE_ERROR := $(shell cd test && LPV_MPC_TEST_DOMAIN_BASE='$(LPV_MPC_TEST_DOMAIN_BASE)' $(PYTHON) -c \
+  'import os, sys, domains; sys.excepthook = lambda t, e, tb: print(e); v = os.environ[domains.ENV]; \
+   v.strip().lstrip("+-").isdigit() or sys.exit(print(f"{domains.ENV}={v}: not an integer")); \
+   domains.check_base(int(v))' 2>&1)
+ifneq ($(DOMAIN_BASE_ERROR),)
+$(error $(DOMAIN_BASE_ERROR))
+endif
+endif
+endif
 
 bench: $(STAMP)
 	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-43} $(BIN)/python bench/step_latency.py

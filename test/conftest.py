@@ -1,5 +1,6 @@
 """Shared test setup: DDS stays on loopback, each test session gets its own block of ROS domains,
-and tests that need rclpy are marked ``ros`` (``make test`` runs ``-m ros`` on Jazzy too)."""
+and a guard refuses a test file that needs ROS but lacks its ``ros`` marker (the markers are
+declared in setup.cfg and set in each test file)."""
 import os
 import pathlib
 import re
@@ -32,44 +33,52 @@ if _worker.startswith("gw") and _worker[2:].isdigit():
 os.environ["ROS_DOMAIN_ID"] = str(domains.base())
 os.environ.pop("ROS_LOCALHOST_ONLY", None)
 
-# A module is a ROS test module when it imports rclpy or the ROS test helpers, or picks a ROS
-# domain (its name starts with test_ros, or it says so itself with pytestmark = pytest.mark.ros).
-_ROS_SOURCE = re.compile(r"^\s*(?:import|from)\s+(?:rclpy|ros_support|test_bag_support|domains)\b|"
-                         r"importorskip\(\"rclpy\"\)|domain_id|--domain-id|ROS_DOMAIN_ID|ros_env\(|"
-                         r"run_closed_loop", re.M)
-_ros_modules: dict[str, bool] = {}
+# Markers (setup.cfg) are explicit, in each test file: ``pytestmark = [pytest.mark.ros,
+# pytest.mark.jazzy]``, or per test where a file mixes them. ``ros``: needs rclpy, ROS processes or
+# the install layout. ``jazzy``: also run on Jazzy (`make test`'s second pass is ``-m jazzy``).
+# ``slow``: long ROS tests that pass on Kilted only; what they check of the distribution shorter
+# jazzy tests cover, and they would double the Jazzy run (measured in docs/install.md).
+#
+# The guard: a test file that looks like it needs ROS (the regex below) and has a test without the
+# ``ros`` marker fails the collection, and so does a ``jazzy`` test without ``ros``: a new ROS test
+# cannot run unmarked, and the Jazzy pass stays a subset of the ROS tests.
+ROS_SOURCE = re.compile(r"^\s*(?:import|from)\s+(?:rclpy|ros_support|test_bag_support|domains)\b|"
+                        r"importorskip\(\"rclpy\"\)|domain_id|--domain-id|ROS_DOMAIN_ID|ros_env\(|"
+                        r"run_closed_loop", re.M)
 
 
-def is_ros_module(path) -> bool:
-    path = str(path)
-    if path not in _ros_modules:
-        name = os.path.basename(path)
-        _ros_modules[path] = name.startswith("test_ros") or bool(_ROS_SOURCE.search(pathlib.Path(path).read_text()))
-    return _ros_modules[path]
+def needs_ros(path: pathlib.Path) -> bool:
+    """Whether a test file looks like a ROS test: named test_ros*, or its source imports rclpy or
+    the ROS test helpers, picks a ROS domain or runs the nodes (run_closed_loop)."""
+    return path.name.startswith("test_ros") or bool(ROS_SOURCE.search(path.read_text()))
 
 
-# Long ROS tests that `make test` runs on Kilted only (marker `ros_long`; the Jazzy run is
-# `-m "ros and not ros_long"`): what they check of the distribution is covered on Jazzy by shorter
-# tests, and they would double the Jazzy run (measured in docs/install.md).
-ROS_LONG = {
-    # two lock-step runs, bags and a report: test_ros_loop and test_report_replay run the same on Jazzy
-    "test_demo.py::test_demo_runs_twice_into_its_directory_and_refuses_a_foreign_one",
-    # a 60 s throughput run; recording, stops and repair on Jazzy: the other test_bag_record tests
-    "test_bag_record.py::test_sixty_sim_seconds_at_200hz_nothing_lost",
-    # 20 s of wall-clock timing (deadline misses), a property of the machine's load, not of the distribution
-    "test_ros_loop.py::test_realtime_20s_at_20hz_steps_every_tick",
-    # offline analysis (rosbags, matplotlib) of two bags; that Jazzy's bags read back right is
-    # test_bag_metrics_equal_the_offline_run
-    "test_report_replay.py::test_report_reproduces_the_thesis_comparison_in_one_call",
-}
-
-
-def pytest_collection_modifyitems(config, items):
+def marker_errors(items) -> list[str]:
+    """What the guard refuses, one line per test file."""
+    errors: dict[pathlib.Path, list[str]] = {}
+    looks_ros: dict[pathlib.Path, bool] = {}
     for item in items:
-        if is_ros_module(item.path):
-            item.add_marker(pytest.mark.ros)
-        if f"{item.path.name}::{item.name}" in ROS_LONG:
-            item.add_marker(pytest.mark.ros_long)
+        path = pathlib.Path(item.path)
+        if path not in looks_ros:
+            looks_ros[path] = needs_ros(path)
+        ros = item.get_closest_marker("ros") is not None
+        why = None
+        if looks_ros[path] and not ros:
+            why = f"{item.originalname} needs ROS but has no `ros` marker"
+        elif item.get_closest_marker("jazzy") is not None and not ros:
+            why = f"{item.originalname} is marked `jazzy` but not `ros`"
+        if why and why not in errors.setdefault(path, []):
+            errors[path].append(why)
+    return [f"{path.name}: {'; '.join(why)}" for path, why in errors.items() if why]
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    errors = marker_errors(items)
+    if errors:
+        raise pytest.UsageError("test markers (test/conftest.py): put `pytestmark = [pytest.mark.ros, "
+                                "pytest.mark.jazzy]` (or `ros` alone, `slow`) in these files:\n  "
+                                + "\n  ".join(errors))
 
 
 def pytest_report_header(config):

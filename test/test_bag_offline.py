@@ -20,6 +20,8 @@ from av_foundation.msg_math import wire_yaw, yaw_to_quat
 
 from test_bag_support import ROOT, make_source_bag
 
+pytestmark = [pytest.mark.ros, pytest.mark.jazzy]
+
 N = 600
 
 

@@ -13,6 +13,8 @@ from lpv_mpc_av import procs
 from test_bag_support import (ROOT, env, last_json_with, make_source_bag, start,
                               udp_socket_lines, wait_for_text)
 
+pytestmark = [pytest.mark.ros, pytest.mark.jazzy]
+
 SECONDS, RATE = 2.0, 100.0
 N = int(SECONDS * RATE)
 

@@ -8,6 +8,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 import yaml
 
 from lpv_mpc_av import procs
@@ -20,6 +21,8 @@ from av_foundation.msg_math import wire_yaw
 
 import domains
 from test_bag_support import ROOT, last_json_with, start, udp_only_profile, udp_socket_lines, wait_for_text
+
+pytestmark = pytest.mark.ros
 
 RATE = 200.0
 
@@ -35,6 +38,7 @@ def _publisher(log_dir, *extra, name="synthetic", profile=None, domain_id=None):
     return start(name, "lpv_mpc_av.bag.synthetic", *extra, log_dir=log_dir, profile=profile, domain_id=domain_id)
 
 
+@pytest.mark.slow
 def test_sixty_sim_seconds_at_200hz_nothing_lost(tmp_path):
     """12000 Odometry + 12000 /clock (+ the slow topics) over 60 s of sim time, 10x wall speed."""
     bag = tmp_path / "run"
@@ -100,6 +104,7 @@ def test_sixty_sim_seconds_at_200hz_nothing_lost(tmp_path):
     assert md.topic("/vehicle/state").offered_qos_profiles[0].reliability == "reliable"
 
 
+@pytest.mark.jazzy
 def test_sigterm_closes_bag_with_metadata_v8_all_topics(tmp_path):
     bag = tmp_path / "v8"
     rec = _recorder(bag, tmp_path, "--metadata-version", "8", "--all")
@@ -120,6 +125,7 @@ def test_sigterm_closes_bag_with_metadata_v8_all_topics(tmp_path):
     assert {k: len(v) for k, v in read_bag(bag).items()} == published
 
 
+@pytest.mark.jazzy
 def test_sigkill_keeps_completed_chunks_and_repair_restores(tmp_path):
     bag = tmp_path / "killed"
     # UDP only: the killed recorder (and the publisher stopped under it) leave no shared-memory
@@ -156,6 +162,7 @@ def test_sigkill_keeps_completed_chunks_and_repair_restores(tmp_path):
     assert validate_bag(bag).messages == md_mod.read(bag).message_count
 
 
+@pytest.mark.jazzy
 def test_topics_parameter_selects_what_is_recorded(tmp_path):
     """Only the selected topics, and of /vehicle/state every sample the recorder received, in
     order: the bag is a gap-free suffix of what was published. (A volatile reader that matches its
@@ -207,6 +214,7 @@ def test_topics_parameter_selects_what_is_recorded(tmp_path):
     assert xs == [odom_values(k, RATE)["x"] for k in range(n_pub - n, n_pub)]  # a gap-free suffix
 
 
+@pytest.mark.jazzy
 def test_latched_topics_published_before_the_recorder_are_recorded(tmp_path):
     """reference/path and vehicle/start (reliable + transient local) published before the
     recorder exists reach it; with --executor single the publisher's send time is stored."""

@@ -18,6 +18,8 @@ from lpv_mpc_av.bag.qos import QosProfile
 from lpv_mpc_av.bag.tools import update_custom_data
 from lpv_mpc_av.bag.writer import BagWriter
 
+pytestmark = [pytest.mark.ros, pytest.mark.jazzy]
+
 SRC = Path(__file__).parent / "compat" / "rosbag2_metadata_decode.cpp"
 
 

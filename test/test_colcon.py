@@ -23,6 +23,8 @@ from lpv_mpc_av import procs
 rclpy = pytest.importorskip("rclpy")
 from ros_support import SpinningNode  # noqa: E402
 
+pytestmark = [pytest.mark.ros, pytest.mark.jazzy]
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 COLCON = pathlib.Path(sys.prefix) / "bin" / "colcon"
 IGNORE = shutil.ignore_patterns(".git", ".venv*", "out", "build", "install", "log", "*.egg-info",

@@ -13,6 +13,8 @@ from av_foundation.ros import conv as C  # noqa: E402
 from av_foundation.msg_math import NS_PER_S  # noqa: E402
 from lpv_mpc_controller import node as N  # noqa: E402
 
+pytestmark = [pytest.mark.ros, pytest.mark.jazzy]
+
 TS = 50_000_000
 
 

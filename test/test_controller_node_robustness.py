@@ -13,6 +13,8 @@ from lpv_mpc_av import procs  # noqa: E402
 from waits import patient  # noqa: E402
 from av_foundation.msg_math import NS_PER_S  # noqa: E402
 
+pytestmark = [pytest.mark.ros, pytest.mark.jazzy]
+
 TS = 50_000_000
 SMALL = ["-p", "horizon:=10", "-p", "control_horizon:=10"]
 

@@ -17,6 +17,8 @@ import yaml
 from av_foundation import params
 from lpv_mpc_av import procs
 
+pytestmark = [pytest.mark.ros, pytest.mark.jazzy]
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 LOOPBACK = str(ROOT / "config" / "fastdds_loopback.xml")
 DDS, RTPS = procs.FASTDDS_VAR, procs.FASTRTPS_VAR

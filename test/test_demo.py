@@ -4,8 +4,12 @@ diverges on the U-shape after the turn (at 84 s): the plant ends that run with e
 demo reports it as the failed run it is and still succeeds."""
 import json
 
+import pytest
+
 import domains
 from lpv_mpc_av import cli
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 
 def test_demo_runs_twice_into_its_directory_and_refuses_a_foreign_one(tmp_path, capsys):

@@ -7,6 +7,8 @@ import pytest
 
 import domains
 
+pytestmark = [pytest.mark.ros, pytest.mark.jazzy]
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 

@@ -31,6 +31,8 @@ from av_plant_sim.node import read_trajectory  # noqa: E402
 from lpv_mpc_av import procs  # noqa: E402
 from lpv_mpc_av.metrics import cross_track  # noqa: E402
 
+pytestmark = [pytest.mark.ros, pytest.mark.jazzy]
+
 LIB = os.path.join(sys.prefix, "lib", "lpv_mpc_av")
 NS = "/ext"
 TARGET_SPEED = 10.0

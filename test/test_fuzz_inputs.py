@@ -25,6 +25,8 @@ from lpv_mpc_controller.core import ControllerCore  # noqa: E402
 from av_foundation.references import ReferenceError, load_csv_path  # noqa: E402
 from av_foundation.waypoints import WaypointError  # noqa: E402
 
+pytestmark = [pytest.mark.ros, pytest.mark.jazzy]
+
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture,
                                        HealthCheck.data_too_large])

@@ -17,6 +17,8 @@ from lpv_mpc_av.sim import reference_waypoints, simulate
 from lpv_mpc_controller.core import ControllerCore
 from av_foundation.references import make_reference
 
+pytestmark = [pytest.mark.ros, pytest.mark.jazzy]
+
 # a plant the controller does not know: a light saloon with stiff tyres (linear-tyre bicycle)
 TRUE = P.VehicleParams(mass=1093.0, inertia_z=1791.0, cornering_front=60000.0, cornering_rear=80000.0,
                        lf=1.156, lr=1.422)

@@ -17,6 +17,8 @@ from av_foundation.params import thesis_preset
 from lpv_mpc_av.sim import simulate
 from av_foundation.references import make_reference
 
+pytestmark = pytest.mark.ros
+
 SCENARIO, DURATION = "parabola", 12.0
 NUMERIC = ("cross_track_rms_m", "cross_track_max_m", "position_rms_m", "position_max_m", "heading_rms_deg",
            "heading_max_deg", "speed_rms_mps", "fitness", "qp_failures", "duration_s", "steps")
@@ -37,6 +39,7 @@ def lockstep_bags(tmp_path_factory):
     return bags
 
 
+@pytest.mark.jazzy
 def test_bag_metrics_equal_the_offline_run(lockstep_bags):
     from lpv_mpc_av import report
     runs, _ = report.analyse([lockstep_bags["lpv"]], scenario=SCENARIO)
@@ -48,6 +51,7 @@ def test_bag_metrics_equal_the_offline_run(lockstep_bags):
         assert from_bag["max_violation"][key] == pytest.approx(v, abs=1e-6), key
 
 
+@pytest.mark.slow
 def test_report_reproduces_the_thesis_comparison_in_one_call(lockstep_bags, tmp_path):
     out = tmp_path / "report"
     rc = cli.main(["report", str(lockstep_bags["lpv"]), str(lockstep_bags["lti"]), "--out", str(out),
@@ -65,6 +69,7 @@ def test_report_reproduces_the_thesis_comparison_in_one_call(lockstep_bags, tmp_
     assert cli.main(["report", str(lockstep_bags["lpv"]), "--out", str(tmp_path / "r2")]) == 0
 
 
+@pytest.mark.jazzy
 def test_replay_check_reproduces_recorded_commands(lockstep_bags, capsys):
     bag = str(lockstep_bags["lpv"])
     assert cli.main(["replay-check", bag, "--offline"]) == 0
@@ -74,6 +79,7 @@ def test_replay_check_reproduces_recorded_commands(lockstep_bags, capsys):
     assert "0 not answered" in out and "OK" in out
 
 
+@pytest.mark.jazzy
 def test_replay_check_detects_a_changed_controller(lockstep_bags, tmp_path, capsys):
     import yaml
     from lpv_mpc_av.bag.replay_check import controller_params
@@ -85,6 +91,7 @@ def test_replay_check_detects_a_changed_controller(lockstep_bags, tmp_path, caps
     assert "DIFFERENT" in capsys.readouterr().out
 
 
+@pytest.mark.jazzy
 def test_damaged_bags_give_one_line_errors(lockstep_bags, tmp_path, capsys):
     bag = tmp_path / "bag"
     shutil.copytree(lockstep_bags["lpv"], bag)
@@ -98,6 +105,7 @@ def test_damaged_bags_give_one_line_errors(lockstep_bags, tmp_path, capsys):
     assert "nowhere" in capsys.readouterr().err
 
 
+@pytest.mark.jazzy
 def test_repair_keeps_the_run_parameters(lockstep_bags, tmp_path, capsys):
     """custom_data (scenario, controller parameters) lives in the MCAP too: a repaired bag,
     even one whose metadata.yaml was lost, still replays OK with the run's parameters."""

@@ -40,6 +40,8 @@ from lpv_mpc_av.sim import simulate  # noqa: E402
 from lpv_mpc_controller.core import ControllerCore  # noqa: E402
 from av_foundation.references import make_reference  # noqa: E402
 
+pytestmark = [pytest.mark.ros, pytest.mark.jazzy]
+
 TYPES = (K.ACKERMANN, K.AUTOWARE)
 BUILD_HINT = "build it with: python -m lpv_mpc_av.tools.build_interfaces <venv> (make venv does)"
 

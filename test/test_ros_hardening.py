@@ -20,6 +20,8 @@ from av_foundation.ros import conv as C  # noqa: E402
 from av_foundation.params import default_controller_config  # noqa: E402
 from lpv_mpc_controller.core import ControllerCore  # noqa: E402
 
+pytestmark = [pytest.mark.ros, pytest.mark.jazzy]
+
 TS = 50_000_000
 GOOD = 150
 

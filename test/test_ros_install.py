@@ -14,6 +14,8 @@ import domains
 
 from lpv_mpc_av import procs
 
+pytestmark = [pytest.mark.ros, pytest.mark.jazzy]
+
 PREFIX = sys.prefix
 SHARE = os.path.join(PREFIX, "share", "lpv_mpc_av")
 EXECUTABLES = ("plant", "reference", "controller", "recorder", "player")

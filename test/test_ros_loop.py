@@ -24,6 +24,8 @@ from lpv_mpc_av.ros_run import controller_params, run_closed_loop  # noqa: E402
 from lpv_mpc_av.sim import simulate  # noqa: E402
 from av_foundation.references import make_reference  # noqa: E402
 
+pytestmark = pytest.mark.ros
+
 SCENARIOS = ("ramp", "parabola", "u_shape")
 CROSS_TRACK_LIMIT = {"ramp": 0.01, "parabola": 0.01, "u_shape": 0.15}
 NODE_KEYS = {"mode", "summary_json", "use_sim_time"}
@@ -45,6 +47,7 @@ def lockstep_runs(tmp_path_factory):
     return runs
 
 
+@pytest.mark.jazzy
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_lockstep_equals_simulate(lockstep_runs, scenario):
     cfg, r = lockstep_runs[scenario]
@@ -75,6 +78,7 @@ def test_lockstep_equals_simulate(lockstep_runs, scenario):
     assert summary["error"] == 0 and summary["safe"] == 0 and summary["wait_timeouts"] == 0
 
 
+@pytest.mark.jazzy
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_lockstep_tracking(lockstep_runs, scenario):
     _cfg, r = lockstep_runs[scenario]
@@ -103,6 +107,7 @@ class DiagnosticsListener(SpinningNode):
             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
 
 
+@pytest.mark.slow
 def test_realtime_20s_at_20hz_steps_every_tick(tmp_path):
     dom = domain(10)
     listener = DiagnosticsListener(dom)

@@ -31,6 +31,8 @@ from lpv_mpc_av import procs  # noqa: E402
 from av_foundation.msg_math import NS_PER_S  # noqa: E402
 from av_foundation.params import THESIS_WEIGHTS  # noqa: E402
 
+pytestmark = [pytest.mark.ros, pytest.mark.jazzy]
+
 LIB = os.path.join(sys.prefix, "lib", "lpv_mpc_av")
 
 

@@ -31,6 +31,8 @@ from lpv_mpc_av.metrics import cross_track  # noqa: E402
 from lpv_mpc_av.sim import simulate  # noqa: E402
 from av_foundation.references import make_reference  # noqa: E402
 
+pytestmark = [pytest.mark.ros, pytest.mark.jazzy]
+
 
 def domain(offset: int) -> int:
     """A test-local ROS domain from the suite's block (test/domains.py: offsets 30-39, shared by

@@ -41,6 +41,8 @@ from lpv_mpc_av.ros_run import run_closed_loop  # noqa: E402
 from lpv_mpc_av.sim import simulate  # noqa: E402
 from av_foundation.references import make_reference  # noqa: E402
 
+pytestmark = [pytest.mark.ros, pytest.mark.jazzy]
+
 LIB = os.path.join(sys.prefix, "lib", "lpv_mpc_av")
 SHARE_CONFIG = os.path.join(sys.prefix, "share", "lpv_mpc_av", "config")
 START_TIMEOUT = 240.0  # a first numba compile on a loaded machine

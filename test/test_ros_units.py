@@ -16,6 +16,8 @@ from av_foundation.msg_math import measure_state, wire_yaw_array  # noqa: E402
 from av_foundation.references import make_reference  # noqa: E402
 from reference_publisher.sampling import sample_waypoints  # noqa: E402
 
+pytestmark = [pytest.mark.ros, pytest.mark.jazzy]
+
 
 def test_state_round_trip_is_what_simulate_measures():
     rng = np.random.default_rng(3)
