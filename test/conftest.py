@@ -1,6 +1,8 @@
 """Shared test setup: DDS stays on loopback, each test session gets its own block of ROS domains,
 and a guard refuses a test file that needs ROS but lacks its ``ros`` marker (the markers are
 declared in setup.cfg and set in each test file)."""
+import ast
+import inspect
 import os
 import pathlib
 import re
@@ -39,31 +41,51 @@ os.environ.pop("ROS_LOCALHOST_ONLY", None)
 # ``slow``: long ROS tests that pass on Kilted only; what they check of the distribution shorter
 # jazzy tests cover, and they would double the Jazzy run (measured in docs/install.md).
 #
-# The guard: a test file that looks like it needs ROS (the regex below) and has a test without the
-# ``ros`` marker fails the collection, and so does a ``jazzy`` test without ``ros``: a new ROS test
-# cannot run unmarked, and the Jazzy pass stays a subset of the ROS tests.
+# The guard: a test that looks like it needs ROS (the regex below) but has no ``ros`` marker fails
+# the collection, and so does a ``jazzy`` test without ``ros``: a new ROS test cannot run unmarked,
+# and the Jazzy pass stays a subset of the ROS tests. A match in a file's top-level code (its
+# imports, an importorskip, module constants) holds for every test of the file; a match inside a
+# function only for that test, when it is one.
 ROS_SOURCE = re.compile(r"^\s*(?:import|from)\s+(?:rclpy|ros_support|test_bag_support|domains)\b|"
                         r"importorskip\(\"rclpy\"\)|domain_id|--domain-id|ROS_DOMAIN_ID|ros_env\(|"
                         r"run_closed_loop", re.M)
 
 
-def needs_ros(path: pathlib.Path) -> bool:
-    """Whether a test file looks like a ROS test: named test_ros*, or its source imports rclpy or
-    the ROS test helpers, picks a ROS domain or runs the nodes (run_closed_loop)."""
-    return path.name.startswith("test_ros") or bool(ROS_SOURCE.search(path.read_text()))
+def top_level_source(source: str) -> str:
+    """A module's source less the bodies of its functions (decorators and signatures stay)."""
+    lines = source.splitlines()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.body:
+            for i in range(node.body[0].lineno - 1, node.end_lineno):
+                lines[i] = ""
+    return "\n".join(lines)
+
+
+def file_needs_ros(path: pathlib.Path) -> bool:
+    """Whether every test of a file looks like a ROS test: the file is named test_ros*, or its
+    top-level code imports rclpy or the ROS test helpers, picks a ROS domain or runs the nodes."""
+    return path.name.startswith("test_ros") or bool(ROS_SOURCE.search(top_level_source(path.read_text())))
+
+
+def test_needs_ros(item) -> bool:
+    """Whether the test function's own source looks like a ROS test."""
+    try:
+        return bool(ROS_SOURCE.search(inspect.getsource(item.obj)))
+    except (AttributeError, OSError, TypeError):
+        return False
 
 
 def marker_errors(items) -> list[str]:
     """What the guard refuses, one line per test file."""
     errors: dict[pathlib.Path, list[str]] = {}
-    looks_ros: dict[pathlib.Path, bool] = {}
+    whole_file: dict[pathlib.Path, bool] = {}
     for item in items:
         path = pathlib.Path(item.path)
-        if path not in looks_ros:
-            looks_ros[path] = needs_ros(path)
+        if path not in whole_file:
+            whole_file[path] = file_needs_ros(path)
         ros = item.get_closest_marker("ros") is not None
         why = None
-        if looks_ros[path] and not ros:
+        if not ros and (whole_file[path] or test_needs_ros(item)):
             why = f"{item.originalname} needs ROS but has no `ros` marker"
         elif item.get_closest_marker("jazzy") is not None and not ros:
             why = f"{item.originalname} is marked `jazzy` but not `ros`"

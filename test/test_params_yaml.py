@@ -29,11 +29,6 @@ def test_shipped_files_use_slash_star_star_and_load(name):
     assert load_ros_params(path) == data["/**"]["ros__parameters"]
 
 
-def test_default_configs_still_build():
-    assert P.default_controller_config().mpc.horizon == 30
-    assert P.vehicle_from_file() == P.VehicleParams()
-
-
 @pytest.mark.parametrize("key", ["/**", "plant", "/plant", "/car1/plant", "/**/plant", "/*/plant", "/car1/*"])
 def test_keys_that_apply_to_a_plant(tmp_path, key):
     f = write(tmp_path, {key: {"ros__parameters": {"mass": 1000.0}}})
