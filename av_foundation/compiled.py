@@ -1,11 +1,13 @@
 """The one place that compiles: every numba kernel of the package is decorated with :func:`jit`.
 
 numba's disk cache keys a kernel on the file that defines it. A kernel that calls a function of
-another file (the delay compensator's RK4 calls :func:`av_foundation.model.rhs`) would keep its old
+another file (the delay compensator's RK4 calls :func:`av_foundation.model.rhs`), or reads a
+constant imported from one (numba freezes globals into the machine code), would keep its old
 machine code after an edit of that other file: stale physics, silently. So :func:`jit` keeps the
 cache in a directory named by a digest over the source of every file that defines kernels (every
-file of the package that imports this module): an edit of any of them is a new directory and a
-cold compile, never a stale one.
+file of the package that imports this module) and of every module a kernel takes a name from (a
+``from M import NAME`` whose NAME a jitted function reads): an edit of any of them is a new
+directory and a cold compile, never a stale one. Other files do not change the digest.
 
 - ``LPV_MPC_KERNELS=numpy`` runs every kernel's uncompiled source (the numpy reference path);
   :data:`COMPILED` says which path is in use.
@@ -17,11 +19,14 @@ from __future__ import annotations
 import hashlib
 import os
 import pathlib
+import re
 import shutil
 import types
 
 PACKAGES = ("av_foundation", "av_plant_sim", "reference_publisher", "lpv_mpc_controller", "lpv_mpc_av")
-MARKER = "av_foundation.compiled import"  # a file that imports this module may define kernels
+# a file that imports this module (any spelling) may define kernels
+MARKER = re.compile(r"^\s*(?:from\s+av_foundation\.compiled\s+import\b|import\s+av_foundation\.compiled\b|"
+                    r"from\s+av_foundation\s+import\s+(?:\(\s*)?(?:[\w\s,]*,\s*)?compiled\b)", re.M)
 KEEP_CACHES = 4  # digest directories kept (the newest); older ones are removed
 
 try:  # pragma: no cover - which branch runs depends on the machine
@@ -35,30 +40,107 @@ except ImportError:
     COMPILED = False
 
 
+def _package_root() -> pathlib.Path:
+    return pathlib.Path(__file__).resolve().parent.parent
+
+
+def _module_file(root: pathlib.Path, module: str) -> pathlib.Path | None:
+    """The source of a project module ``a.b.c`` under ``root`` (None: not one of PACKAGES)."""
+    if module.split(".")[0] not in PACKAGES:
+        return None
+    base = root.joinpath(*module.split("."))
+    for path in (base.with_suffix(".py"), base / "__init__.py"):
+        if path.is_file():
+            return path.resolve()
+    return None
+
+
+# a top-level function decorated with jit / _jit / x.jit, up to the next line that starts in column 0
+# with something other than a comment (its body)
+_JITTED = re.compile(r"^@(?:\w+\.)?_?jit\b[^\n]*\n(?:@[^\n]*\n)*(def\b.*?)(?=^[^\s#)]|\Z)", re.M | re.S)
+_JIT_CALL = re.compile(r"^\w+\s*=\s*(?:\w+\.)?_?jit\((\w+)\)", re.M)
+_FROM_IMPORT = re.compile(r"^from\s+(\.*)([\w.]*)\s+import\s+(\([^)]*\)|[^\n]*)", re.M)
+_IMPORT = re.compile(r"^import\s+([^\n]*)", re.M)
+_NAME = re.compile(r"\b[A-Za-z_]\w*\b")
+
+
+def kernel_dependencies(path: pathlib.Path, root: pathlib.Path, text: str | None = None) -> set[pathlib.Path]:
+    """The project modules a kernel file's jitted functions take names from: for each name a
+    jitted (top-level) function's source reads that the file imports (``from M import NAME``,
+    ``from P import M``, ``import M``), the module M (or the submodule NAME itself). Read with
+    regular expressions, not parsed: a name that only a comment of a kernel mentions counts too."""
+    if text is None:
+        try:
+            text = path.read_text(encoding="utf-8", errors="replace")
+        except OSError:
+            return set()
+    path = path.resolve()
+    here = path.parent.relative_to(root).parts if path.is_relative_to(root) else ()
+    imported: dict[str, str] = {}  # local name -> module.NAME (or module)
+    for dots, module, names in _FROM_IMPORT.findall(text):
+        package = ".".join(here[:len(here) - len(dots) + 1]) if dots else ""
+        module = ".".join(p for p in (package, module) if p)
+        for item in names.strip("()").replace("\n", " ").split("#")[0].split(","):
+            words = item.split()
+            if words:
+                imported[words[-1]] = f"{module}.{words[0]}"
+    for names in _IMPORT.findall(text):
+        for item in names.split("#")[0].split(","):
+            words = item.split()  # `import a.b as m` binds m to a.b; `import a.b` binds a
+            if len(words) == 3:
+                imported[words[2]] = words[0]
+            elif words:
+                imported[words[0].split(".")[0]] = words[0].split(".")[0]
+    bodies = _JITTED.findall(text)
+    for name in _JIT_CALL.findall(text):  # kernel = jit(python_function)
+        bodies += re.findall(rf"^(def\s+{name}\b.*?)(?=^[^\s#)]|\Z)", text, re.M | re.S)
+    used = {n for body in bodies for n in _NAME.findall(body) if n in imported}
+    out = set()
+    for name in used:
+        target = imported[name]
+        found = _module_file(root, target) or _module_file(root, target.rpartition(".")[0])
+        if found is not None:
+            out.add(found)
+    return out
+
+
 def kernel_sources(root: pathlib.Path | None = None) -> list[pathlib.Path]:
-    """Every source file that may define or call kernels: this file and each file of the
-    package's Python packages that imports it (read as text, nothing imported)."""
-    root = root or pathlib.Path(__file__).resolve().parent.parent
-    files = [pathlib.Path(__file__).resolve()]
+    """Every source file that may define or call kernels under ``root`` (default: the tree this
+    module is in): its compiled.py, each file of the package's Python packages that imports it,
+    and the project modules their kernels take names from (:func:`kernel_dependencies`; read as
+    text, nothing imported)."""
+    root = (root or _package_root()).resolve()
+    own = root / "av_foundation" / "compiled.py"
+    files = {own.resolve() if own.is_file() else pathlib.Path(__file__).resolve()}
     for pkg in PACKAGES:
         for path in sorted((root / pkg).rglob("*.py")):
             try:
-                if MARKER in path.read_text(encoding="utf-8", errors="replace"):
-                    files.append(path.resolve())
+                text = path.read_text(encoding="utf-8", errors="replace")
+                if "compiled" in text and MARKER.search(text):
+                    files.add(path.resolve())
+                    files.update(kernel_dependencies(path, root, text))
             except OSError:
                 continue
-    return sorted(set(files))
+    return sorted(files)
 
 
-def source_digest(files=None) -> str:
-    """sha256 over the names and contents of :func:`kernel_sources` (16 hex digits)."""
+def source_digest(files=None, root: pathlib.Path | None = None) -> str:
+    """sha256 over the paths (relative to the package root) and contents of
+    :func:`kernel_sources` (16 hex digits)."""
+    root = (root or _package_root()).resolve()
     h = hashlib.sha256()
-    for path in files if files is not None else kernel_sources():
-        h.update(path.name.encode())
+    for path in files if files is not None else kernel_sources(root):
+        path = pathlib.Path(path).resolve()
         try:
-            h.update(path.read_bytes())
+            name = path.relative_to(root).as_posix()
+        except ValueError:
+            name = path.name
+        h.update(name.encode() + b"\0")
+        try:
+            data = path.read_bytes()
         except OSError:
-            h.update(b"<unreadable>")
+            data = b"<unreadable>"
+        h.update(len(data).to_bytes(8, "little") + data)
     return h.hexdigest()[:16]
 
 
