@@ -223,7 +223,8 @@ def test_discretisation_is_a_shipped_read_only_parameter_with_choices():
     from av_foundation.ros import params as RP
     from av_foundation.params import config_path, load_ros_params
     spec = {s.name: s for s in RP.controller_specs()}["discretisation"]
-    assert spec.read_only and spec.choices == DISCRETISATIONS and spec.kind == "string"
+    assert spec.read_only and spec.kind == "string"
+    assert spec.choices == model.DISCRETISATIONS  # what model.discretise implements, by its own list
     shipped = load_ros_params(config_path("controller.yaml"), "controller")
-    assert shipped["discretisation"] in DISCRETISATIONS
-    assert default_controller_config().mpc.discretisation == shipped["discretisation"]
+    assert shipped["discretisation"] in spec.choices
+    assert shipped["discretisation"] == spec.default == MPCSettings().discretisation

@@ -179,9 +179,9 @@ def test_random_bytes_as_a_path(buf, probe):
 
 def test_huge_pose_count_is_refused_before_allocating():
     """The issue's 24-byte message: header, empty frame id, pose count 0xFFFFFFFF."""
+    # encapsulation (4), stamp (8), frame_id length 1 (4) and its NUL (1), padding (3), pose count (4)
     buf = b"\x00\x01\x00\x00" + (0).to_bytes(8, "little") + (1).to_bytes(4, "little") + b"\x00" + b"\x00" * 3 \
         + (0xFFFFFFFF).to_bytes(4, "little")
-    assert len(buf) == 24
     with pytest.raises(C.ConversionError, match="claims 4294967295 poses"):
         C.decode_path(buf)
     big = b"\x00\x00\x00\x00" + buf[4:12] + (0xFFFFFFF0).to_bytes(4, "big") + buf[16:]

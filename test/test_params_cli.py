@@ -1,4 +1,5 @@
-"""Parameter validation, the shipped YAML as the single source of defaults, and the lpv-mpc CLI."""
+"""Parameter validation, the ROS 2 layout of the shipped YAML and the lpv-mpc CLI (the shipped values
+against the defaults in code: test_defaults.py)."""
 import json
 import subprocess
 import sys
@@ -9,15 +10,7 @@ import yaml
 
 from lpv_mpc_av import cli
 from av_foundation.params import (Constraints, MPCSettings, ParameterError, VehicleParams, Weights,
-                               config_path, default_controller_config, load_ros_params, load_weights,
-                               vehicle_from_file)
-
-
-def test_shipped_yaml_matches_dataclass_defaults():
-    cfg = default_controller_config()
-    assert cfg.mpc == MPCSettings() and cfg.constraints == Constraints() and cfg.vehicle == VehicleParams()
-    assert cfg.weights == Weights() and cfg.formulation == "lpv"
-    assert vehicle_from_file() == VehicleParams()
+                               config_path, load_ros_params, load_weights)
 
 
 def test_bad_parameters_are_refused_with_their_name():

@@ -454,8 +454,12 @@ def test_path_settings_are_controller_parameters():
     for name in list(P.PATH_RANGES) + ["stop_at_end", "odometry_twist"]:
         assert name in specs and specs[name].read_only and name in yaml, name
         assert specs[name].default == yaml[name], name
-    for name, (lo, hi, _d) in P.PATH_RANGES.items():
-        assert (specs[name].lo, specs[name].hi) == (lo, hi)
+    for name in P.PATH_RANGES:  # the range the node declares is the one the dataclass enforces
+        lo, hi = specs[name].lo, specs[name].hi
+        assert P.PathSettings(**{name: lo}) and P.PathSettings(**{name: hi})
+        for outside in (lo - max(1e-9, 1e-6 * abs(lo)), hi + max(1e-9, 1e-6 * abs(hi))):
+            with pytest.raises(P.ParameterError, match=f"{name} = .* is outside"):
+                P.PathSettings(**{name: outside})
     assert P.controller_config_from_params(yaml) == P.ControllerConfig()
     cfg = CFG.replace(path=P.PathSettings(target_speed=7.0, stop_at_end=False), odometry_twist="measured")
     assert P.controller_config_from_params(controller_params(cfg)) == cfg
