@@ -11,7 +11,8 @@ For each: step median, p99, max [ms], OSQP iterations p99 / max, the steps per s
 (solved, inaccurate, budget = time budget or iteration cap ran out, fallback) and cross-track
 max. ``--max-iter`` / ``--budget`` / ``--offline`` reproduce other settings (e.g. the old cap:
 ``--max-iter 4000 --offline``).
-Usage: python bench/adversarial.py [--cases figure8,far_off,lane_change,u_shape] [--repeat 1]
+``--measurements`` also writes the table into docs/measurements.md (block adversarial).
+Usage: python bench/adversarial.py [--cases figure8,far_off,lane_change,u_shape] [--repeat 1] [--measurements]
 """
 import argparse
 import dataclasses
@@ -19,6 +20,7 @@ import math
 import os
 import pathlib
 import platform
+import sys
 import tempfile
 import time
 
@@ -27,6 +29,7 @@ import numpy as np
 from av_foundation.params import default_controller_config
 from lpv_mpc_av.sim import simulate
 from av_foundation.references import make_reference
+from lpv_mpc_av.tools.doc_blocks import bench_command, recorded
 
 FIG8_ACCEL = 3.2  # [m/s^2] peak |dv/dt| of the figure-eight's speed profile
 
@@ -72,7 +75,13 @@ def main():
     ap.add_argument("--offline", action="store_true", help="no wall-clock budget (as offline runs and PSO)")
     ap.add_argument("--formulation", default="lpv")
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--measurements", action="store_true", help="also write the table into docs/measurements.md")
     args = ap.parse_args()
+    with recorded("adversarial", bench_command("bench/adversarial.py", sys.argv[1:]), args.measurements):
+        report(args)
+
+
+def report(args):
     cfg = default_controller_config().replace(formulation=args.formulation)
     kw = {}
     if args.max_iter is not None:

@@ -1,5 +1,8 @@
 """ROS-free closed-loop speed (not a test): the U-shape (140 s) with lpv, as a multiple of real time.
-Target: at least 100x faster than real time. Also prints the split between controller and plant."""
+Target: at least 100x faster than real time. Also prints the split between controller and plant.
+``--measurements`` also writes the table into docs/measurements.md (block closed_loop)."""
+import argparse
+import sys
 import time
 
 import numpy as np
@@ -7,9 +10,18 @@ import numpy as np
 from av_foundation.params import default_controller_config, thesis_preset
 from lpv_mpc_av.sim import simulate
 from av_foundation.references import make_reference
+from lpv_mpc_av.tools.doc_blocks import bench_command, recorded
 
 
 def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--measurements", action="store_true", help="also write the table into docs/measurements.md")
+    args = ap.parse_args()
+    with recorded("closed_loop", bench_command("bench/closed_loop.py", sys.argv[1:]), args.measurements):
+        report()
+
+
+def report():
     ref = make_reference("u_shape")
     print("| configuration | sim time [s] | wall time [s] | x real time | controller share | plant+loop share |")
     print("|---|---:|---:|---:|---:|---:|")

@@ -22,19 +22,19 @@ Weights (``--weights preset,thesis,default,robust``: one column group per weight
 model): ``preset`` the preset's own (the thesis's per scenario in the thesis setting,
 config/controller.yaml's otherwise), ``thesis`` the thesis's weights of the scenario (its ramp
 weights on the lane changes), ``default`` config/controller.yaml's, ``robust``
-config/weights/robust.yaml, or any weights file. ``--readme`` writes the table into README.md
-between ``<!-- robustness:begin -->`` and ``<!-- robustness:end -->``.
+config/weights/robust.yaml, or any weights file. ``--measurements`` writes the table, after the
+command that made it, into docs/measurements.md between ``<!-- robustness:begin -->`` and
+``<!-- robustness:end -->``.
 
 Usage: python bench/robustness.py [--workers 2] [--results out/robustness.jsonl] [--scenarios ramp,parabola,u_shape,lane_change[,dlc_untimed]]
        [--plants linear,linear-servo-delay,pacejka-dry,pacejka-snow,cr-st,cr-std,cr-mb,linear-servo0.1-delay0.05] [--duration T]
        [--controller-servo auto|T] [--controller-delay auto|D] [--disturbance-gain G] [--models default,matched,identified] [--preset auto|thesis|default]
-       [--weights preset,thesis,default,robust] [--readme]
+       [--weights preset,thesis,default,robust] [--measurements]
 """
 import argparse
 import concurrent.futures as cf
 import json
 import os
-import pathlib
 import re
 import sys
 import time
@@ -193,8 +193,9 @@ def main():
                          "config/controller.yaml (Np 30, Nc 15) on the others; thesis / default: that one everywhere")
     ap.add_argument("--weights", default="preset",
                     help="weight sets to run, comma-separated: preset, thesis, default, robust or a weights file")
-    ap.add_argument("--readme", action="store_true",
-                    help="write the table into README.md between <!-- robustness:begin --> and <!-- robustness:end -->")
+    ap.add_argument("--measurements", action="store_true",
+                    help="write the table into docs/measurements.md between <!-- robustness:begin --> and "
+                         "<!-- robustness:end -->")
     args = ap.parse_args()
     from lpv_mpc_av.parallel import ProcessPoolEvaluator
     plants = plant_cases(args.plants.split(","))
@@ -257,26 +258,20 @@ def main():
         lines.append(f"| {p.label()} | {s} | {options_label(c[4])} | " + " | ".join(cells) + " |")
     print(f"# {lines[0]} ({len(todo)} run now on {args.workers} workers in {wall:.0f} s)")
     print("\n".join(lines[1:]), flush=True)
-    if args.readme:
-        argv = re.sub(r"\s*--(results|workers)[ =]\S+|\s*--readme", "", " ".join(sys.argv[1:])).strip()
-        write_readme(pathlib.Path(__file__).resolve().parents[1] / "README.md", lines, argv)
+    if args.measurements:
+        argv = re.sub(r"\s*--(results|workers)[ =]\S+|\s*--measurements", "", " ".join(sys.argv[1:])).strip()
+        write_measurements(lines, argv)
     slow = max(results, key=lambda r: r["wall_s"])
     print(f"\nslowest run: {slow['plant']} / {slow['scenario']}: {slow['wall_s']:.1f} s")
 
 
-BEGIN, END = "<!-- robustness:begin -->", "<!-- robustness:end -->"
-
-
-def write_readme(readme: pathlib.Path, lines, argv: str) -> None:
-    """Replace the text between BEGIN and END in the README by this table (refused without both)."""
-    text = readme.read_text()
-    if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
-        sys.exit(f"bench/robustness.py: {readme} needs one {BEGIN} ... {END} block for --readme")
-    body = (f"{BEGIN}\n`python bench/robustness.py {argv}` ({lines[0]}; cross-track error; the p99 step is the "
-            "wall clock of a worker sharing the machine):\n\n"
-            + "\n".join(lines[1:]) + f"\n{END}")
-    readme.write_text(re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _m: body, text, flags=re.S))
-    print(f"wrote the table into {readme}", file=sys.stderr)
+def write_measurements(lines, argv: str) -> None:
+    """Put this table, after the command that made it, into docs/measurements.md's robustness block."""
+    from lpv_mpc_av.tools.doc_blocks import MEASUREMENTS, write_block
+    body = (f"`python bench/robustness.py {argv}` ({lines[0]}; cross-track error; the p99 step is the "
+            "wall clock of a worker sharing the machine):\n\n" + "\n".join(lines[1:]))
+    write_block(MEASUREMENTS, "robustness", body)
+    print(f"wrote the table into {MEASUREMENTS}", file=sys.stderr)
 
 
 if __name__ == "__main__":

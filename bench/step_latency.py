@@ -23,13 +23,16 @@ comma-separated MPCSettings overrides, e.g. ``osqp_rho=0.01,slack_weight=1e3``.
 Targets: lpv, Np 10 (2-core machine): median <= 0.2 ms, p99 <= 0.5 ms; lpv, Np 30/15, U-shape:
 step p99 <= 2x its median. ``LPV_MPC_KERNELS=numpy`` measures the numpy reference paths instead of
 the compiled kernels.
+``--measurements`` also writes the printed tables, after the command, into docs/measurements.md
+between ``<!-- step_latency:begin -->`` and ``<!-- step_latency:end -->``.
 Usage: python bench/step_latency.py [--duration 60] [--controllers lpv,nmpc] [--horizons 10,20,40,30/15]
-       [--preset thesis|default] [--variants "base;osqp_rho=0.1"] [--repeat 3]
+       [--preset thesis|default] [--variants "base;osqp_rho=0.1"] [--repeat 3] [--measurements]
 """
 import argparse
 import dataclasses
 import os
 import platform
+import sys
 import time
 
 import numpy as np
@@ -37,6 +40,7 @@ import numpy as np
 from av_foundation.params import CONTROLLERS, default_controller_config, thesis_preset
 from lpv_mpc_av.sim import simulate
 from av_foundation.references import double_lane_change, make_reference
+from lpv_mpc_av.tools.doc_blocks import bench_command, recorded
 
 
 def parse_horizon(spec):
@@ -124,7 +128,14 @@ def main():
     ap.add_argument("--preset", choices=("thesis", "default"), default="thesis")
     ap.add_argument("--variants", default="base")
     ap.add_argument("--repeat", type=int, default=1, help="interleaved repetitions, samples pooled")
+    ap.add_argument("--measurements", action="store_true",
+                    help="also write the tables into docs/measurements.md (block step_latency)")
     args = ap.parse_args()
+    with recorded("step_latency", bench_command("bench/step_latency.py", sys.argv[1:]), args.measurements):
+        report(args)
+
+
+def report(args):
     from lpv_mpc_controller import kernels
     ref = double_lane_change() if args.scenario == "lane_change" else make_reference(args.scenario)
     base_mpc = thesis_preset(args.scenario).mpc

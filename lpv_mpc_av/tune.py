@@ -40,7 +40,7 @@ from av_foundation.params import (CONTROLLERS, Q_NAMES, R_NAMES, ControllerConfi
                                VehicleParams, Weights, THESIS_WEIGHTS)
 
 LOWER = [0.0] * 8
-UPPER = [50.0, 10.0, 10.0, 10.0, 100.0, 100.0, 1.0, 10.0]  # SPEC.md (thesis Table 4.2)
+UPPER = [50.0, 10.0, 10.0, 10.0, 100.0, 100.0, 1.0, 10.0]  # thesis Table 4.2 (docs/model.md)
 NAMES = [f"q_{n}" for n in Q_NAMES] + [f"r_{n}" for n in R_NAMES]
 DEFAULT_KAPPA = 1.0
 DEFAULT_TAIL_FRACTION = 0.0

@@ -1,4 +1,4 @@
-"""Reference scenarios (SPEC.md), CSV paths, waypoint sampling and the horizon reference."""
+"""Reference scenarios (docs/model.md), CSV paths, waypoint sampling and the horizon reference."""
 import math
 
 import numpy as np
