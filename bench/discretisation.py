@@ -1,5 +1,5 @@
 """The prediction's discretisation (euler | rk4 | zoh): closed-loop tracking and step time (not a
-test: prints figures; docs/prediction.md quotes them).
+test: prints figures; docs/measurements.md holds them).
 
 Part 1 runs each scenario with each discretisation through :func:`lpv_mpc_av.sim.simulate`, the
 loop of ``lpv-mpc sim --preset default --discretisation D`` (config/controller.yaml: Np = 30,
@@ -13,19 +13,22 @@ discretisation changes) and OSQP's iterations, with ratios to euler's. Part 3 ti
 kernels alone (``kernels.lpv_model``: scheduling and model; ``kernels.step_assemble``: model,
 condensing and QP assembly) at one state of the timing scenario, the minimum over 15 interleaved
 repetitions of 300 calls (the least disturbed by the machine's other load).
+``--measurements`` also writes what it prints into docs/measurements.md (block discretisation).
 Usage: python bench/discretisation.py [--scenarios ramp,parabola,u_shape,lane_change]
-       [--discretisations euler,rk4,zoh] [--controller lpv] [--rounds 3] [--timing-scenario u_shape]
+       [--discretisations euler,rk4,zoh] [--controller lpv] [--rounds 3] [--timing-scenario u_shape] [--measurements]
 """
 import argparse
 import dataclasses
 import os
 import platform
+import sys
 
 import numpy as np
 
 from av_foundation.params import default_controller_config, load_weights
 from lpv_mpc_av.sim import simulate
 from av_foundation.references import make_reference
+from lpv_mpc_av.tools.doc_blocks import bench_command, recorded
 
 
 def config(controller, disc, weights, scenario):
@@ -44,7 +47,13 @@ def main():
     ap.add_argument("--rounds", type=int, default=3, help="interleaved timing rounds (0: no timing)")
     ap.add_argument("--timing-scenario", default="u_shape")
     ap.add_argument("--kernels", type=int, default=15, help="repetitions of the kernel timing (0: none)")
+    ap.add_argument("--measurements", action="store_true", help="also write the tables into docs/measurements.md")
     args = ap.parse_args()
+    with recorded("discretisation", bench_command("bench/discretisation.py", sys.argv[1:]), args.measurements):
+        report(args)
+
+
+def report(args):
     discs = [d.strip() for d in args.discretisations.split(",") if d.strip()]
     from lpv_mpc_controller import kernels
     cfg0 = config(args.controller, discs[0], args.weights, args.timing_scenario)

@@ -12,6 +12,9 @@ is the chunk duration (--chunk-duration, default 0.25 s) plus one writer period 
 
     .venv/bin/python bench/recorder.py [--rate 1000] [--duration 15] [--executor events]
     .venv/bin/python bench/recorder.py --sigkill 5 --rate 200 --duration 6 [--chunk-duration 0.25]
+
+``--measurements`` also writes what it prints into docs/measurements.md (block recorder, or
+recorder_sigkill with ``--sigkill``).
 """
 from __future__ import annotations
 
@@ -27,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 from lpv_mpc_av import procs  # noqa: E402
 from lpv_mpc_av.bag import metadata as md_mod  # noqa: E402
+from lpv_mpc_av.tools.doc_blocks import bench_command, recorded  # noqa: E402
 
 TICK = os.sysconf("SC_CLK_TCK")
 
@@ -69,9 +73,15 @@ def main(argv=None) -> int:
     p.add_argument("--sigkill", type=int, default=0, metavar="N",
                    help="measure the loss after SIGKILL N times instead")
     p.add_argument("--chunk-duration", type=float, default=0.25)
+    p.add_argument("--measurements", action="store_true", help="also write the figures into docs/measurements.md")
     args = p.parse_args(argv)
-    if args.sigkill:
-        return sigkill_loss(args)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = bench_command("bench/recorder.py", argv, drop_with_value=("--domain", "--out"))
+    with recorded("recorder_sigkill" if args.sigkill else "recorder", command, args.measurements):
+        return sigkill_loss(args) if args.sigkill else throughput(args)
+
+
+def throughput(args) -> int:
 
     env = procs.ros_env(args.domain)
     env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")

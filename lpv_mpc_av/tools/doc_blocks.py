@@ -57,7 +57,7 @@ def write_block(path: pathlib.Path | str, name: str, body: str) -> bool:
 
 def block_names(text: str) -> list[str]:
     """The names of every block in ``text``, in order."""
-    return re.findall(r"<!-- ([\w.-]+):begin -->", text)
+    return re.findall(r"<!-- ([\w.:-]+):begin -->", text)
 
 
 MEASUREMENTS = pathlib.Path(__file__).resolve().parents[2] / "docs" / "measurements.md"
@@ -76,9 +76,20 @@ class _Tee(io.StringIO):
         self.stream.flush()
 
 
-def bench_command(script: str, argv: list[str], drop: tuple[str, ...] = ("--measurements",)) -> str:
-    """``python bench/SCRIPT ARGS`` as typed, without the options that only choose where output goes."""
-    kept = [a for a in argv if a not in drop]
+def bench_command(script: str, argv: list[str], drop: tuple[str, ...] = ("--measurements",),
+                  drop_with_value: tuple[str, ...] = ()) -> str:
+    """``python bench/SCRIPT ARGS`` as typed, without the options that only choose where output
+    goes (``drop``: flags; ``drop_with_value``: options and their values, ``--out DIR`` or ``--out=DIR``)."""
+    kept, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a in drop or a.split("=", 1)[0] in drop_with_value and "=" in a:
+            pass
+        elif a in drop_with_value:
+            skip = True
+        else:
+            kept.append(a)
     return "python " + shlex.join([script] + kept)
 
 
