@@ -2,7 +2,7 @@
 
 Each fitness evaluation is one ROS-free closed-loop simulation (:func:`lpv_mpc_av.sim.simulate`);
 the fitness is the thesis's: the trapezoidal time integral of the absolute error of all six states.
-Runs that cannot be scored get a finite penalty instead (documented here and in the README):
+Runs that cannot be scored get a finite penalty instead (documented here and in docs/tuning.md):
 
 - the closed loop diverges (more than ``ABORT_ERROR_M`` = 25 m off the reference: such weights are
   hopeless, and stopping early saves tuning time) or leaves the model's domain (Vx below 0.5 m/s):

@@ -161,6 +161,8 @@ def test_headline_figures_are_what_the_code_gives_now():
 
 def test_quick_measurements_write_every_block_with_its_command(tmp_path, monkeypatch):
     bench = _bench_measurements()
+    monkeypatch.setattr(bench, "CONTROLLERS", ("lpv", "lti"))  # the headline's two: fewer runs, same blocks
+    monkeypatch.setattr(bench, "PSO_CONTROLLERS", ("lpv",))
     runs = []
     real = bench.run
     monkeypatch.setattr(bench, "run", lambda argv: runs.append(argv) or real(argv))
@@ -182,3 +184,23 @@ def test_doc_blocks_refuse_missing_or_repeated_markers():
     for bad in ("no markers", f"{b}\n{b}\n{e}", f"{e}\n{b}"):
         with pytest.raises(doc_blocks.BlockError):
             doc_blocks.replace_block(bad, "x", "new")
+
+
+def test_bench_command_drops_only_where_output_goes():
+    argv = ["--rate", "160", "--domain", "160", "--measurements", "--out=x", "--sigkill", "5"]
+    got = doc_blocks.bench_command("bench/recorder.py", argv, drop_with_value=("--domain", "--out"))
+    assert got == "python bench/recorder.py --rate 160 --sigkill 5"
+
+
+def test_recorded_puts_what_was_printed_after_its_command(tmp_path, capsys):
+    b, e = doc_blocks.markers("demo")
+    doc = tmp_path / "m.md"
+    doc.write_text(f"# m\n{b}\nold\n{e}\n")
+    with doc_blocks.recorded("demo", "python bench/x.py --n 1", path=doc):
+        print("| a | b |")
+    body = doc_blocks.read_block(doc.read_text(), "demo")
+    assert body.startswith("`python bench/x.py --n 1` (") and body.endswith("):\n\n| a | b |")
+    assert "| a | b |" in capsys.readouterr().out
+    with doc_blocks.recorded("demo", "python bench/x.py", enabled=False, path=doc):
+        print("other")
+    assert "other" not in doc.read_text()

@@ -332,7 +332,7 @@ def test_two_vehicles_in_two_namespaces_on_one_domain(tmp_path):
 
 
 def test_a_diverging_run_exits_3_and_lpv_mpc_run_reports_it(tmp_path):
-    """The thesis's printed LPV form diverges on the ramp (README's results): the plant ends the
+    """The thesis's printed LPV form diverges on the ramp (docs/measurements.md): the plant ends the
     run with exit 3 and says why, at the moment and in the words of the offline loop; lpv-mpc run
     reports the failed run and exits 3."""
     out = tmp_path / "run"

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
 import pathlib
 import re
 import shlex
@@ -96,12 +97,15 @@ def bench_command(script: str, argv: list[str], drop: tuple[str, ...] = ("--meas
 @contextlib.contextmanager
 def recorded(name: str, command: str, enabled: bool = True, path: pathlib.Path | str = MEASUREMENTS):
     """Print as usual; when ``enabled``, also put everything printed into block ``name`` of
-    docs/measurements.md, after the ``command`` that printed it."""
+    docs/measurements.md, after the ``command`` that printed it and the machine's core count and
+    load (timing figures depend on both)."""
     if not enabled:
         yield
         return
     tee = _Tee(sys.stdout)
     with contextlib.redirect_stdout(tee):
         yield
-    write_block(path, name, f"`{command}`:\n\n" + tee.getvalue().strip("\n"))
+    load = os.getloadavg() if hasattr(os, "getloadavg") else None
+    machine = f"{os.cpu_count()} cores" + (f", load average {load[0]:.1f} at the end" if load else "")
+    write_block(path, name, f"`{command}` ({machine}):\n\n" + tee.getvalue().strip("\n"))
     print(f"wrote block {name} of {path}", file=sys.stderr)
