@@ -1,5 +1,6 @@
 """ROS-free closed-loop speed (not a test): the U-shape (140 s) with lpv, as a multiple of real time.
 Target: at least 100x faster than real time. Also prints the split between controller and plant.
+A 1 s run of each configuration first loads (or compiles) the kernels, outside the timing.
 ``--measurements`` also writes the table into docs/measurements.md (block closed_loop)."""
 import argparse
 import sys
@@ -23,6 +24,8 @@ def main():
 
 def report():
     ref = make_reference("u_shape")
+    for cfg in (thesis_preset("u_shape", "lpv"), default_controller_config()):
+        simulate(ref, cfg, duration=1.0, compute_metrics=False)  # compile or load the kernels: not timed
     print("| configuration | sim time [s] | wall time [s] | x real time | controller share | plant+loop share |")
     print("|---|---:|---:|---:|---:|---:|")
     for label, cfg in (("thesis preset (Np=Nc=10)", thesis_preset("u_shape", "lpv")),
