@@ -50,7 +50,7 @@ def is_ros_module(path) -> bool:
 
 # Long ROS tests that `make test` runs on Kilted only (marker `ros_long`; the Jazzy run is
 # `-m "ros and not ros_long"`): what they check of the distribution is covered on Jazzy by shorter
-# tests, and they would double the Jazzy run (measured in docs/install.md).
+# tests, and they would double the Jazzy run (docs/install.md).
 ROS_LONG = {
     # two lock-step runs, bags and a report: test_ros_loop and test_report_replay run the same on Jazzy
     "test_demo.py::test_demo_runs_twice_into_its_directory_and_refuses_a_foreign_one",
