@@ -2,7 +2,7 @@
 
 Each fitness evaluation is one ROS-free closed-loop simulation (:func:`lpv_mpc_av.sim.simulate`);
 the fitness is the thesis's: the trapezoidal time integral of the absolute error of all six states.
-Runs that cannot be scored get a finite penalty instead (documented here and in the README):
+Runs that cannot be scored get a finite penalty instead (documented here and in docs/tuning.md):
 
 - the closed loop diverges (more than ``ABORT_ERROR_M`` = 25 m off the reference: such weights are
   hopeless, and stopping early saves tuning time) or leaves the model's domain (Vx below 0.5 m/s):
@@ -40,7 +40,7 @@ from av_foundation.params import (CONTROLLERS, Q_NAMES, R_NAMES, ControllerConfi
                                VehicleParams, Weights, THESIS_WEIGHTS)
 
 LOWER = [0.0] * 8
-UPPER = [50.0, 10.0, 10.0, 10.0, 100.0, 100.0, 1.0, 10.0]  # thesis ( Table 4.2)
+UPPER = [50.0, 10.0, 10.0, 10.0, 100.0, 100.0, 1.0, 10.0]  # thesis Table 4.2 (docs/model.md)
 NAMES = [f"q_{n}" for n in Q_NAMES] + [f"r_{n}" for n in R_NAMES]
 DEFAULT_KAPPA = 1.0
 DEFAULT_TAIL_FRACTION = 0.0
