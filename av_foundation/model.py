@@ -1,4 +1,4 @@
-"""The vehicle model, defined once: the 6-state dynamic bicycle with linear tyres (thesis 3.4-3.5).
+"""The vehicle model, defined once: the 6-state dynamic bicycle with linear tyres (thesis 3.4-3.5; docs/model.md).
 
 State x = [Vx, Vy, psi, psidot, X, Y] (body velocities at the centre of gravity, yaw, yaw rate,
 CG position in the map frame), input u = [delta, a] (front steering angle, acceleration command).

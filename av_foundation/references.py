@@ -119,7 +119,7 @@ class Parabola(Reference):
 class UShape(Reference):
     """Straight (0,250)->(600,250), CCW semicircle r = 250 about (600,500), straight back to (0,750).
 
-    Constant 15 m/s: 1985.4 m in about 132.4 s; the closed loop runs 140 s (docs/scenarios reading of
+    Constant 15 m/s: 1985.4 m in about 132.4 s; the closed loop runs 140 s (docs/model.md: our reading of
     the thesis's garbled eq. 5.3 and Figure 5.15).
     """
     name = "u_shape"

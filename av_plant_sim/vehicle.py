@@ -1,4 +1,4 @@
-"""The plant: nonlinear 6-state dynamic bicycle model with linear tyres (thesis 3.4-3.5).
+"""The plant: nonlinear 6-state dynamic bicycle model with linear tyres (thesis 3.4-3.5; docs/model.md).
 
 State x = [Vx, Vy, psi, psidot, X, Y], input u = [delta, a]. The plant integrates the continuous
 model accurately (classical RK4 with substeps, zero-order-hold input); it never uses the
