@@ -10,7 +10,7 @@ interleaved: ``--rounds`` rounds, each running every discretisation once, so a s
 machine falls on all of them; it prints the median, p90 and p99 step over all rounds, the median
 time outside OSQP's solve (model, condensing, QP assembly, data update, plan: what the
 discretisation changes) and OSQP's iterations, with ratios to euler's. Part 3 times the compiled
-kernels alone (``kernels.lpv_model``: scheduling and model; ``kernels.step_assemble``: model,
+kernels alone (``model_kernels.lpv_model``: scheduling and model; ``kernels.step_assemble``: model,
 condensing and QP assembly) at one state of the timing scenario, the minimum over 15 interleaved
 repetitions of 300 calls (the least disturbed by the machine's other load).
 Usage: python bench/discretisation.py [--scenarios ramp,parabola,u_shape,lane_change]
@@ -92,7 +92,7 @@ def run_recording_predictions(ref, cfg):
 
 def kernel_timing(args, discs):
     import time
-    from lpv_mpc_controller import kernels
+    from lpv_mpc_controller import kernels, model_kernels
     from lpv_mpc_controller.mpc import MPC
     from lpv_mpc_controller.core import ControllerCore
     from reference_publisher.sampling import sample_waypoints
@@ -105,20 +105,20 @@ def kernel_timing(args, discs):
         cmd = core.compute(k * cfg.mpc.ts_ns, x, wp)
         x = cmd.result.x_pred[1]
     x0, u0, href = x, core.u_prev.copy(), cmd.ref
-    heading = args.controller == "lpv"
     ms = {}
     for d in discs:
         m = MPC(config(args.controller, d, args.weights, args.timing_scenario))
         m.step(x0, u0, href)
         ms[d] = m
     best = {d: [np.inf, np.inf] for d in discs}
-    code = kernels.MODELS[args.controller]
+    code = ms[discs[0]].form.kernel_code
+    heading = ms[discs[0]].form.heading
     for _ in range(args.kernels):
         for d, m in ms.items():
             ws, px, pu, du = m.ws, m.prev_x_pred, m.prev_u_plan, m.prev_du
             t = time.perf_counter()
             for _ in range(300):
-                kernels.lpv_model(ws.f, ws.i, x0, u0, px, pu, True, heading)
+                model_kernels.lpv_model(ws.f, ws.i, x0, u0, px, pu, True, heading)
             best[d][0] = min(best[d][0], (time.perf_counter() - t) / 300)
             t = time.perf_counter()
             for _ in range(300):

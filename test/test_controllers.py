@@ -60,16 +60,16 @@ def test_closed_loop_is_deterministic():
 
 
 def test_osqp_is_set_up_once_and_only_updated(monkeypatch):
-    from lpv_mpc_controller import mpc as mpc_mod
+    from lpv_mpc_controller import qp_solver
     calls = {"setup": 0, "update": 0, "sizes": set()}
-    real_setup, real_init = osqp.OSQP.setup, mpc_mod._QP.__init__
+    real_setup, real_bind = osqp.OSQP.setup, qp_solver.OsqpSolver.bind
 
     def setup(self, *a, **k):
         calls["setup"] += 1
         return real_setup(self, *a, **k)
 
-    def init(self, *a, **k):  # spy on the matrix update that both step paths call
-        real_init(self, *a, **k)
+    def bind(self):  # spy on the matrix update of the solver adapter's calls
+        real_bind(self)
         real_update = self.update_mat
 
         def update_mat(Px, Pi, Ax, Ai):
@@ -80,7 +80,7 @@ def test_osqp_is_set_up_once_and_only_updated(monkeypatch):
         self.update_mat = update_mat
 
     monkeypatch.setattr(osqp.OSQP, "setup", setup)
-    monkeypatch.setattr(mpc_mod._QP, "__init__", init)
+    monkeypatch.setattr(qp_solver.OsqpSolver, "bind", bind)
     for f in ("lpv", "nmpc"):
         calls.update(setup=0, update=0, sizes=set())
         r = simulate(make_reference("ramp"), thesis_preset("ramp", f), duration=2.0)

@@ -77,10 +77,8 @@ def test_compiled_plan_from_one_solution_equals_numpy():
     x, u_prev, ref, *prev = points[-1]
     load(fast, prev)
     r = fast.step(x, u_prev, ref)
-    z = fast.solver._solver.solution.x
     ref_impl.Gs[:], ref_impl.xf[:] = fast.Gs, fast.xf
-    info = fast.solver._solver.info
-    r2 = ref_impl._finish(z, info, np.asarray(u_prev, float), 0.0, 0, 0.0, 0.0, 1)
+    r2 = ref_impl._finish(fast._qp.result(), np.asarray(u_prev, float), 0.0, 0, 0.0, 0.0, 1)
     for name in ("du_plan", "u_plan", "x_pred", "slack", "u"):
         assert np.allclose(getattr(r, name), getattr(r2, name), rtol=0, atol=1e-12), name
 

@@ -53,7 +53,8 @@ def test_rho_of_a_qp_with_an_active_soft_constraint_is_kept():
     """The cap's exception: a solution with an active slack keeps the adapted rho (the hard cases,
     an infeasible timed path or a far-off start, converge faster there); without one, the cap
     applies."""
-    from lpv_mpc_controller.mpc import MPC, SLACK_ACTIVE
+    from lpv_mpc_controller.mpc import MPC
+    from lpv_mpc_controller.qp_solver import SLACK_ACTIVE
     cfg = thesis_preset("u_shape", "lpv")
     mpc = MPC(cfg)
     inner = mpc.solver._solver
@@ -62,5 +63,5 @@ def test_rho_of_a_qp_with_an_active_soft_constraint_is_kept():
     for slack, expected in ((10 * SLACK_ACTIVE, 1.0), (0.0, rho0)):
         inner.update_rho(1.0)
         z[mpc.nd + 2] = slack
-        mpc._cap_rho(z)
+        mpc._qp.cap_rho(z)
         assert inner.get_settings().rho == pytest.approx(expected)
