@@ -216,6 +216,7 @@ def test_compiled_rollout_equals_numpy_rollout_for_each_discretisation(disc):
     assert np.max(np.abs(a - euler)) > 1e-4  # the discretisation reached the rollout
 
 
+@needs_numba
 @pytest.mark.parametrize("formulation", CONTROLLERS)
 def test_compiled_equals_numpy_with_servo_and_disturbance(formulation):
     """The steering servo in the prediction (servo_tau) and the disturbance in the affine term: the
