@@ -3,7 +3,11 @@
 At 20 states sampled along each thesis scenario, an independent NLP solver (scipy SLSQP, started
 from the "hold the last input" plan) solves the same problem: nonlinear Euler prediction over Np
 steps, cost sum (x - x_ref)' Q (x - x_ref) + du' R du + slack_weight * |s|^2, hard input limits,
-soft Vx / Vy / Vx' limits with one slack per family. nmpc's cost must be within 1% of it (or below).
+soft Vx / Vy / Vx' limits with one slack per family. At each state, both directions: nmpc's cost
+is not above the reference optimum's, nor below it, by more than REL of the larger (a plan that
+beats the reference is either infeasible or the reference did not converge); or, where the costs
+are at rounding level (the ramp, whose closed loop tracks to 1e-12: costs of 1e-27 to 1e-19,
+below SLSQP's precision), the two plans agree to PLAN_TOL of the increment limits.
 """
 import dataclasses
 
@@ -74,6 +78,11 @@ class HorizonNLP:
         return res
 
 
+REL = 1e-6  # the costs agree to this fraction of the larger (measured: 5e-8 at most where they are not at rounding level)
+FLOOR = 1e-30  # only so that two costs of exactly zero agree
+PLAN_TOL = 1e-4  # or the plans agree to this fraction of the increment limits (measured: 1e-5 at most there)
+
+
 @pytest.mark.parametrize("scenario", ["ramp", "parabola", "u_shape"])
 def test_nmpc_plan_matches_independent_nlp_optimum(scenario):
     ref_traj = make_reference(scenario)
@@ -82,16 +91,18 @@ def test_nmpc_plan_matches_independent_nlp_optimum(scenario):
     cfg = cfg.replace(mpc=dataclasses.replace(cfg.mpc, eps_abs=1e-8, eps_rel=1e-8, nmpc_tol=1e-9,
                                               nmpc_max_iter=50, max_iter=20000))
     wp = sample_waypoints(ref_traj, 0, len(lpv_run.t) + 20, cfg.mpc.ts_ns)
-    ratios = []
+    nd = 2 * cfg.mpc.control_horizon
+    du_max = np.tile([cfg.constraints.ddelta_max, cfg.constraints.daccel_max], cfg.mpc.control_horizon)
     for k in np.linspace(1, len(lpv_run.inputs) - 1, 20).astype(int):
         x0, u_prev = lpv_run.states[k], lpv_run.inputs[k - 1]
         ref, _ = horizon_reference(wp, int(k * cfg.mpc.ts_ns), cfg.mpc.ts_ns, cfg.mpc.horizon, x0[2])
         res = MPC(cfg).step(x0, u_prev, ref)
-        assert res.solved
+        assert res.solved, (k, res.status)
         nlp = HorizonNLP(cfg, x0, u_prev, ref)
         sol = nlp.solve()
-        j_nmpc = nlp.cost(res.du_plan.ravel())
-        j_nlp = nlp.cost(sol.x[:2 * cfg.mpc.control_horizon])  # re-evaluated with its best slacks
-        ratios.append(j_nmpc / max(j_nlp, 1e-12))
-        assert j_nmpc <= 1.01 * j_nlp + 1e-9, (k, j_nmpc, j_nlp, sol.message)
-    assert len(ratios) == 20
+        assert sol.success, (k, sol.message)
+        du_nmpc, du_nlp = res.du_plan.ravel(), sol.x[:nd]
+        j_nmpc, j_nlp = nlp.cost(du_nmpc), nlp.cost(du_nlp)  # each with its plan's best slacks
+        costs_agree = abs(j_nmpc - j_nlp) <= REL * max(j_nmpc, j_nlp) + FLOOR
+        plan_gap = float(np.max(np.abs(du_nmpc - du_nlp) / du_max))
+        assert costs_agree or plan_gap <= PLAN_TOL, (k, j_nmpc, j_nlp, plan_gap)
