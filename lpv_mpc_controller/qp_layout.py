@@ -8,7 +8,7 @@ per entry of :data:`SLACKS`. Rows of the constraint matrix (m x nz), in the orde
 | family | rows | kind | constraint |
 |---|---|---|---|
 | ``du_box`` | nd | hard | -1 <= w <= 1 (the increment limits) |
-| ``delta`` | Nc | hard | \\|u_prev + sum_{l <= j} du_l\\| <= delta_max on the steering |
+| ``delta`` | Nc | hard | abs(u_prev + sum_{l <= j} du_l) <= delta_max, on the steering |
 | each of :data:`SOFT` | Np each | soft | row + s >= lo (lower-bounded) or row - s <= hi (upper) |
 
 One slack per group (Vx, Vy, net acceleration) relaxes both sides of its families with a quadratic
@@ -27,7 +27,10 @@ bound are :func:`soft_coefficients` and :func:`soft_bounds`: one definition, com
 kernels and taken uncompiled on arrays by the numpy path (``vectorised``).
 
 :data:`LIMITS` names the entries of the limits vector (the workspace's ``lim``) the kernels read,
-at the indices ``LIM_*``.
+at the indices ``LIM_*``. A new soft constraint on Vx, Vy or Vx' is one more :data:`SOFT` entry
+and one more value in each of :func:`soft_coefficients` and :func:`soft_bounds` (on another state,
+both functions also take its sensitivity and free response; a new slack group is one more
+:data:`SLACKS` entry); sizes, offsets, patterns and both paths' loops follow from the tables.
 """
 from __future__ import annotations
 
