@@ -72,6 +72,17 @@ class Command:
         return self.result.status_class if self.result is not None else REFUSED
 
 
+@dataclass(frozen=True)
+class Checkpoint:
+    """What a step that ends in the safe command changes of a core's command history (see
+    :meth:`ControllerCore.checkpoint`)."""
+    u_prev: np.ndarray
+    safe_count: int
+    sent: tuple
+    servo: tuple
+    last_step_ns: int | None
+
+
 class ControllerCore:
     def __init__(self, cfg: ControllerConfig, *, safe_decel: float = -1.0, u0=None, realtime: bool = False):
         """``realtime``: enforce the per-step wall-clock budget (``time_budget`` x Ts) inside OSQP
@@ -108,6 +119,27 @@ class ControllerCore:
         out = dict(self.mpc.counts)
         out[REFUSED] = self.safe_count
         return out
+
+    def checkpoint(self) -> Checkpoint:
+        """The command history, for :meth:`restore`: the previous command, the refused-step
+        count, the commands the delay compensator has sent and its servo angles, the last step
+        time. The ROS node probes the core before its first command and restores it when the
+        answer is the safe command, so that its first real step equals the offline loop's. A
+        safe command also resets the MPC's plan and the disturbance estimate, both empty before
+        a first command."""
+        d = self.delay
+        return Checkpoint(self.u_prev.copy(), self.safe_count, tuple(d.sent), tuple(d.servo), self.last_step_ns)
+
+    def restore(self, cp: Checkpoint) -> None:
+        """Back to the command history of :meth:`checkpoint`."""
+        self.u_prev = cp.u_prev.copy()
+        self.safe_count = cp.safe_count
+        d = self.delay
+        d.sent.clear()
+        d.sent.extend(cp.sent)
+        d.servo.clear()
+        d.servo.extend(cp.servo)
+        self.last_step_ns = cp.last_step_ns
 
     def set_weights(self, weights):
         self.mpc.set_weights(weights)

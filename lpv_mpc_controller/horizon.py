@@ -3,6 +3,11 @@
 :func:`horizon_reference` interpolates the waypoints at the prediction's instants, so the offline
 closed loop and the ROS nodes give the MPC the same numbers. Interpolation is local (only the two
 bracketing waypoints matter), so the result does not depend on where a streamed window starts.
+
+:func:`covers` is the one rule for "does this window cover the horizon of the state stamped t?"
+(the lock-step node waits for such a window; ``lpv-mpc replay-check`` picks the one the node
+waited for). The plan starts at t + actuation_delay (the command decided at t acts from then) and
+its reference reaches (Np + 1) Ts further: :func:`horizon_span_ns`.
 """
 from __future__ import annotations
 
@@ -96,6 +101,25 @@ def horizon_reference_numpy(wp: Waypoints, t_ns: int, ts_ns: int, n: int, psi_no
     ref[:, 4] = x[1:-1]
     ref[:, 5] = y[1:-1]
     return ref, flag
+
+
+def horizon_span_ns(settings) -> int:
+    """How far past a state's stamp its horizon reference reaches [ns]: the actuation delay
+    (``settings.actuation_delay``, rounded to ns as the delay compensator does) plus (Np + 1) Ts."""
+    return (settings.horizon + 1) * settings.ts_ns + int(round(settings.actuation_delay * 1e9))
+
+
+def covers(wp: Waypoints | None, t_ns: int, settings) -> bool:
+    """Whether the waypoints cover the horizon of the state stamped ``t_ns`` (``settings``: the
+    controller's MPCSettings): they start at or before it and reach ``horizon_span_ns`` past it.
+    An untimed path (all stamps equal) has no time window to wait for: it covers every time;
+    fewer than two poses cover none."""
+    if wp is None or len(wp) < 2:
+        return False
+    t0, t1 = int(wp.t_ns[0]), int(wp.t_ns[-1])
+    if t0 == t1:
+        return True
+    return t0 <= t_ns and t1 >= t_ns + horizon_span_ns(settings)
 
 
 def speed_and_yaw_rate_max(ref):

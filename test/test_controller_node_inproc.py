@@ -12,6 +12,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from av_foundation.ros import conv as C  # noqa: E402
 from av_foundation.msg_math import NS_PER_S  # noqa: E402
 from lpv_mpc_controller import node as N  # noqa: E402
+from lpv_mpc_controller.inputs import StateIn  # noqa: E402
 
 TS = 50_000_000
 
@@ -20,12 +21,13 @@ TS = 50_000_000
 def make():
     made = []
 
-    def factory(**overrides):
+    def factory(faults=None, **overrides):
         ctx = rclpy.Context()
         rclpy.init(context=ctx, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "0")))
         base = {"horizon": 10, "control_horizon": 10}
         base.update(overrides)
-        node = N.ControllerNode(ctx, None, parameter_overrides=[Parameter(k, value=v) for k, v in base.items()])
+        node = N.ControllerNode(ctx, None, parameter_overrides=[Parameter(k, value=v) for k, v in base.items()],
+                                faults=faults)
         made.append((ctx, node))
         return node
     yield factory
@@ -41,7 +43,7 @@ def path_raw(t0, t1, frame="map", origin=0):
 
 
 def state(t, origin=0, frame="map"):
-    return N.StateIn(t, np.array([10.0, 0, 0, 0, 10.0 * (t - origin) / NS_PER_S, 0]), frame, 0.0, 0.0)
+    return StateIn(t, np.array([10.0, 0, 0, 0, 10.0 * (t - origin) / NS_PER_S, 0]), frame, 0.0, 0.0)
 
 
 def published(node):
@@ -56,13 +58,13 @@ def test_parameters_validated_on_set_applied_after(make):
     (r,) = node.set_parameters([Parameter("safe_decel", value=-2.5)])
     assert r.successful and node.core.safe_decel == -2.5
     (r,) = node.set_parameters([Parameter("future_tolerance", value=1.25)])
-    assert r.successful and node.future_tolerance_ns() == 1_250_000_000
+    assert r.successful and node.inputs.future_tolerance_ns() == 1_250_000_000
     w0 = node.weights
     (r,) = node.set_parameters([Parameter("q_diag", value=[1.0, 2.0])])
     assert not r.successful and "q_diag needs 6 values" in r.reason
-    assert node.weights == w0 and node.n["weight_changes"] == 0
+    assert node.weights == w0 and node.counters.weight_changes == 0
     (r,) = node.set_parameters([Parameter("r_diag", value=[0.5, 1.5])])
-    assert r.successful and node.weights.r == (0.5, 1.5) and node.n["weight_changes"] == 1
+    assert r.successful and node.weights.r == (0.5, 1.5) and node.counters.weight_changes == 1
     # realtime: use_sim_time may change (a bag played with --clock)
     (r,) = node.set_parameters([Parameter("use_sim_time", value=True)])
     assert r.successful and node.sim_time
@@ -79,15 +81,13 @@ def test_use_sim_time_refused_in_lockstep(make):
 def test_frame_rule_with_path_frame(make):
     node = make(path_frame="map")
     wp = C.decode_path(path_raw(0, NS_PER_S))
-    node.step_path = (wp, "odom")
-    assert "path_frame requires 'map'" in node.frame_problem("odom")
-    node.step_path = (wp, "map")
-    assert node.frame_problem("map") is None
-    assert "'base'" in node.frame_problem("base") and "'map'" in node.frame_problem("base")
-    node2 = make(state_frame="odom")
-    node2.step_path = (wp, "map")
-    assert node2.frame_problem("odom") is None  # the state frame is given explicitly
-    assert "state_frame requires 'odom'" in node2.frame_problem("map")
+    rule = node.stepper.frame_problem
+    assert "path_frame requires 'map'" in rule("odom", (wp, "odom"))
+    assert rule("map", (wp, "map")) is None
+    assert "'base'" in rule("base", (wp, "map")) and "'map'" in rule("base", (wp, "map"))
+    rule2 = make(state_frame="odom").stepper.frame_problem
+    assert rule2("odom", (wp, "map")) is None  # the state frame is given explicitly
+    assert "state_frame requires 'odom'" in rule2("map", (wp, "map"))
 
 
 def test_lockstep_holds_states_until_the_first_clock_then_answers_in_order(make):
@@ -95,52 +95,77 @@ def test_lockstep_holds_states_until_the_first_clock_then_answers_in_order(make)
     node = make(mode="lockstep")
     out = published(node)
     origin = 50 * NS_PER_S
-    node.on_path(path_raw(origin - NS_PER_S, origin + 4 * NS_PER_S, origin=origin))
+    node.inputs.on_path(path_raw(origin - NS_PER_S, origin + 4 * NS_PER_S, origin=origin))
     for k in range(3):
-        node.consider_state(state(origin + k * TS, origin))
-    assert len(node.held) == 3 and not out and "/clock" in node.wait_reason
-    node.on_first_clock(serialize_message(C.clock_msg(origin)))
+        node.inputs.consider(state(origin + k * TS, origin))
+    assert len(node.inputs.held) == 3 and not out and "/clock" in node.status.wait_reason
+    node.inputs.on_first_clock(serialize_message(C.clock_msg(origin)))
     assert out == [origin, origin + TS, origin + 2 * TS]  # all three, in order
-    assert node.n["steps"] == 3 and node.n["ok"] == 3
+    assert node.counters.steps == 3 and node.counters.ok == 3
+    assert node.summary()["steps"] == 3 and node.summary()["ok"] == 3
 
 
 def test_lockstep_queue_uses_the_newest_covering_path(make):
     node = make(mode="lockstep", use_sim_time=True)
-    node.clock_seen = True
-    node.clock_floor_ns = 10 * NS_PER_S  # as if a /clock at 10 s had arrived: no state is "in the future"
+    inputs = node.inputs
+    inputs.clock_seen = True
+    inputs.clock_floor_ns = 10 * NS_PER_S  # as if a /clock at 10 s had arrived: no state is "in the future"
     out = published(node)
     origin = 0
-    node.on_path(path_raw(0, 2 * NS_PER_S))
-    node.consider_state(state(0))
+    inputs.on_path(path_raw(0, 2 * NS_PER_S))
+    inputs.consider(state(0))
     assert out == [0]
     # the next states arrive before any path covering them; then a path that starts later than
     # the first of them and one that covers both
-    node.consider_state(state(2 * NS_PER_S))
-    node.consider_state(state(2 * NS_PER_S + TS))
-    assert out == [0] and len(node.queue) == 2
-    node.on_path(path_raw(2 * NS_PER_S - TS, 6 * NS_PER_S))
-    assert out == [0, 2 * NS_PER_S, 2 * NS_PER_S + TS] and not node.queue
+    inputs.consider(state(2 * NS_PER_S))
+    inputs.consider(state(2 * NS_PER_S + TS))
+    assert out == [0] and len(node.policy.queue) == 2
+    inputs.on_path(path_raw(2 * NS_PER_S - TS, 6 * NS_PER_S))
+    assert out == [0, 2 * NS_PER_S, 2 * NS_PER_S + TS] and not node.policy.queue
     # a lagging node: two newer paths arrived before the state; the latest starts after it
-    node.on_path(path_raw(6 * NS_PER_S - TS, 8 * NS_PER_S))
-    node.on_path(path_raw(6 * NS_PER_S + 300_000_000, 10 * NS_PER_S))
-    node.consider_state(state(6 * NS_PER_S))
-    assert out[-1] == 6 * NS_PER_S and node.n["error"] == 0 and node.n["warn"] == 0
+    inputs.on_path(path_raw(6 * NS_PER_S - TS, 8 * NS_PER_S))
+    inputs.on_path(path_raw(6 * NS_PER_S + 300_000_000, 10 * NS_PER_S))
+    inputs.consider(state(6 * NS_PER_S))
+    assert out[-1] == 6 * NS_PER_S and node.counters.error == 0 and node.counters.warn == 0
     # out of order and future stamps: no command, counted
-    node.consider_state(state(NS_PER_S))
-    assert node.n["out_of_order"] == 1 and len(out) == 4
+    inputs.consider(state(NS_PER_S))
+    assert node.counters.out_of_order == 1 and len(out) == 4
     del origin
+
+
+def test_faults_come_from_the_constructor_only(make, monkeypatch):
+    """An injected exception in the first step: no command (the core is restored to its
+    checkpoint, so the refused probe leaves no trace), an internal error counted, the next
+    state answered normally. The old environment variable injects nothing."""
+    from rclpy.serialization import serialize_message
+    from lpv_mpc_controller.faults import FaultInjector
+    monkeypatch.setenv("LPV_MPC_CONTROLLER_FAULT", "step@*")
+    assert not make().faults
+    node = make(mode="lockstep", faults=FaultInjector("step@1"))
+    out = published(node)
+    origin = 50 * NS_PER_S
+    node.inputs.on_path(path_raw(origin - NS_PER_S, origin + 4 * NS_PER_S, origin=origin))
+    node.inputs.on_first_clock(serialize_message(C.clock_msg(origin)))
+    u0 = node.core.u_prev.copy()
+    node.inputs.consider(state(origin, origin))
+    assert not out and node.counters.internal_errors == 1 and node.counters.steps == 0
+    assert "internal error in the control step: InjectedFault" in node.status.wait_reason
+    assert node.core.safe_count == 0 and np.array_equal(node.core.u_prev, u0) and node.policy.queue
+    node.inputs.consider(state(origin, origin))  # the plant re-sends the state: it is answered now
+    assert out == [origin] and node.counters.ok == 1 and not node.policy.queue
 
 
 def test_future_state_does_not_move_the_latest_stamp(make):
     node = make()
     node.sim_time = False
     now = node.get_clock().now().nanoseconds
-    node.consider_state(state(now + 5 * NS_PER_S))
-    assert node.n["future_states"] == 1 and node.latest_stamp is None and node.latest is None
-    node.first_state_wall, node.n["states"] = 0.0, 1  # as on_state records it
-    assert "all refused" in node.missing_inputs()
-    node.consider_state(state(now))
-    assert node.latest_stamp == now and node.latest.t_ns == now
+    inputs = node.inputs
+    inputs.consider(state(now + 5 * NS_PER_S))
+    assert node.counters.future_states == 1 and inputs.latest_stamp is None and node.policy.latest is None
+    inputs.first_state_wall, node.counters.states = 0.0, 1  # as on_state records it
+    assert "all refused" in inputs.missing(node.state_topic, node.path_topic)
+    inputs.consider(state(now))
+    assert inputs.latest_stamp == now and node.policy.latest.t_ns == now
 
 
 def test_discretisation_parameter_reaches_the_mpc(make):

@@ -1,6 +1,7 @@
 """The controller node as a process over DDS: QoS of ordinary publishers, start-up waits,
 ordering / future-stamp rules in both modes, frames, injected exceptions, diagnostics names and
 rates, run-time refusal of use_sim_time in lock-step (docs/controller_node.md)."""
+import sys
 import time
 
 import numpy as np
@@ -291,14 +292,20 @@ def test_lockstep_wait_is_bounded_by_the_first_receive(tmp_path):
 
 
 # ---------------------------------------------------------------- exceptions
+# the controller process with a FaultInjector passed to its constructor (the production
+# constructor injects nothing unless given one)
+FAULTY_CONTROLLER = (
+    "import sys; from av_foundation.ros.params import node_main; from lpv_mpc_controller import node as N; "
+    "from lpv_mpc_controller.faults import FaultInjector; "
+    "sys.exit(node_main(N.NODE_NAME, N.__doc__, N.specs(), "
+    "lambda ctx, stop: N.ControllerNode(ctx, stop, faults=FaultInjector({spec!r})), sys.argv))")
+
+
 def test_injected_exceptions_give_the_safe_command_and_the_node_stays_up(tmp_path):
-    from lpv_mpc_controller.node import FAULT_ENV
     dom = domain(26)
-    env = procs.ros_env(dom)
-    env[FAULT_ENV] = "step@3,path@2"
-    ctl = procs.start("controller", procs.python_module_cmd("lpv_mpc_controller.node", "--ros-args", "-p",
-                                                            "mode:=lockstep", *SMALL), env=env, log_dir=tmp_path,
-                      timeout_s=120.0)
+    cmd = [sys.executable, "-c", FAULTY_CONTROLLER.format(spec="step@3,path@2"), "--ros-args", "-p",
+           "mode:=lockstep", *SMALL]
+    ctl = procs.start("controller", cmd, env=procs.ros_env(dom), log_dir=tmp_path, timeout_s=120.0)
     probe = Probe(dom)
     try:
         assert wait_for(probe.connected, 30.0), ctl.log_text()

@@ -268,7 +268,7 @@ def test_controller_node_class_is_module_level():
 
 
 def test_fault_injector():
-    from lpv_mpc_controller.node import FaultInjector, InjectedFault
+    from lpv_mpc_controller.faults import FaultInjector, InjectedFault
     f = FaultInjector("step@2,path@*")
     f.maybe_raise("step")
     with pytest.raises(InjectedFault):

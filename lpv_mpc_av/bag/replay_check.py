@@ -10,7 +10,9 @@ acceleration; exits 0 when every recorded command was answered within ``--tolera
 A lock-step bag replays exactly (the controller sees the same states and windows in the same
 order, so its warm starts and scheduling follow the recorded run): the difference is 0 unless the
 controller code or its parameters changed. ``--offline`` runs the same check without ROS, feeding
-:class:`ControllerCore` directly (each state with the last reference window recorded before it).
+:class:`ControllerCore` directly, with the same windows. Each state gets the latest window
+recorded before it or, when that one does not cover its horizon by the lock-step node's own rule
+(:func:`lpv_mpc_controller.horizon.covers`, actuation delay included), the next one that does.
 
 The controller's parameters come from ``--params-file``, else from the bag (``lpv-mpc run --bag``
 stores them in metadata.yaml's custom_data), else config/controller.yaml.
@@ -138,9 +140,8 @@ def replay_schedule(bag_dir, params: dict):
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
-    from av_foundation.msg_math import join_ns
     from av_foundation.params import controller_config_from_params
-    from av_foundation.ros.conv import decode_path
+    from av_foundation.ros.conv import decode_path, stamp_ns
 
     from .contract import bag_topic
     from .reader import read_bag
@@ -168,22 +169,26 @@ def replay_schedule(bag_dir, params: dict):
     if len(raw_states) != len(states):
         raise BagCorruptError(f"bag {bag_dir}: {len(states)} states decoded but {len(raw_states)} "
                               "read raw; run `lpv-mpc bag validate`")
-    cover_ns = (cfg.mpc.horizon + 1) * cfg.mpc.ts_ns
+    return choose_windows([(log_ns, stamp_ns(m.header.stamp), m, raw) for (log_ns, m), (_t, raw)
+                           in zip(states, raw_states)], paths, cfg.mpc)
 
-    def covers(w, t_ns):
-        return len(w) >= 2 and int(w.t_ns[0]) <= t_ns and int(w.t_ns[-1]) >= t_ns + cover_ns
 
+def choose_windows(states, paths, settings):
+    """The replay schedule of :func:`replay_schedule` from ``states`` = [(log_ns, stamp_ns, msg,
+    cdr)] and ``paths`` = [(log_ns, Waypoints, cdr)], both in log-time order; ``settings``: the
+    controller's MPCSettings. A window is used when it covers the state's horizon by the rule
+    the lock-step node waits on (:func:`lpv_mpc_controller.horizon.covers`)."""
+    from lpv_mpc_controller.horizon import covers
     out, j, cur, last = [], 0, None, None
-    for (log_ns, m), (_t, raw_state) in zip(states, raw_states):
+    for log_ns, t_ns, m, raw_state in states:
         while j < len(paths) and paths[j][0] <= log_ns:
             cur = paths[j]
             j += 1
-        t_ns = join_ns(m.header.stamp.sec, m.header.stamp.nanosec)
         if t_ns == last:
             continue  # a re-sent state gets the same answer
         use = cur
-        if use is None or not covers(use[1], t_ns):
-            later = next((p for p in paths[j:] if covers(p[1], t_ns)), None)
+        if use is None or not covers(use[1], t_ns, settings):
+            later = next((p for p in paths[j:] if covers(p[1], t_ns, settings)), None)
             use = later if later is not None else use
         out.append((t_ns, m, raw_state, None if use is None else use[1],
                     None if use is None else use[2]))
@@ -194,16 +199,14 @@ def replay_schedule(bag_dir, params: dict):
 # ------------------------------------------------------------------ offline (no ROS)
 def replay_offline(bag_dir, params: dict) -> dict[int, np.ndarray]:
     """Feed the bag's states and reference windows to ControllerCore in log-time order."""
-    from av_foundation.msg_math import quat_to_yaw
     from av_foundation.params import controller_config_from_params
+    from av_foundation.ros.conv import state_from_msg
     from lpv_mpc_controller.core import ControllerCore
     cfg = controller_config_from_params({k: v for k, v in params.items()})
     core = ControllerCore(cfg)
     out = {}
     for t_ns, m, _raw, window, _wraw in replay_schedule(bag_dir, params):
-        q, p, tw = m.pose.pose.orientation, m.pose.pose.position, m.twist.twist
-        x = np.array([tw.linear.x, tw.linear.y, quat_to_yaw(q.x, q.y, q.z, q.w), tw.angular.z, p.x, p.y])
-        out[t_ns] = core.compute(t_ns, x, window).u.copy()
+        out[t_ns] = core.compute(t_ns, state_from_msg(m)[1], window).u.copy()
     return out
 
 
