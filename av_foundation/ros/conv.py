@@ -90,7 +90,9 @@ def state_msg(t_ns: int, x, frame_id: str = MAP_FRAME, child_frame_id: str = BAS
 
 
 def state_from_msg(m: Odometry) -> tuple[int, np.ndarray]:
-    """(stamp ns, [Vx, Vy, psi, psidot, X, Y]) as the controller reads it (yaw from the quaternion).
+    """(stamp ns, [Vx, Vy, psi, psidot, X, Y]) as the controller reads it (yaw from the quaternion):
+    the one Odometry decode (the controller node, ``replay-check`` and :func:`decode_state` use
+    it; ``m`` may be any object with Odometry's fields, e.g. a rosbags message).
 
     Non-finite fields are passed through: the controller core decides what to do with them. An
     orientation that is not a unit quaternion within ``msg_math.QUAT_NORM_TOL`` reads as
