@@ -290,7 +290,7 @@ def load_csv_path(path, speed: float | None = None, name: str | None = None) -> 
     """
     path = pathlib.Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark (spreadsheet export) is not data
     except UnicodeDecodeError:
         raise ReferenceError(f"cannot read path CSV {path}: not a UTF-8 text file") from None
     except OSError as exc:

@@ -4,6 +4,7 @@ from __future__ import annotations
 import sys
 
 from av_foundation.params import CONTROLLERS, ParameterError
+from av_foundation.ros.params import EXIT_RUN_FAILED
 from lpv_mpc_av.sim_cli import add_config_arguments, add_plant_arguments, build_config, build_plant
 from av_foundation.references import ReferenceError, make_reference
 
@@ -32,12 +33,25 @@ def table(rows) -> str:
     return "\n".join(lines)
 
 
+def controllers_of(spec: str) -> list[str]:
+    """The --controllers list: at least one, each a known controller, none twice."""
+    names = [c.strip() for c in str(spec).split(",") if c.strip()]
+    unknown = [n for n in names if n not in CONTROLLERS]
+    if not names or unknown or len(set(names)) != len(names):
+        raise ParameterError(f"--controllers {spec!r}: a comma-separated list of distinct controllers from "
+                             f"{', '.join(CONTROLLERS)}" + (f" (unknown: {', '.join(unknown)})" if unknown else ""))
+    return names
+
+
 def compare(args):
     from lpv_mpc_av.sim import simulate
+    from lpv_mpc_av.sim_cli import check_duration
+    check_duration(args.duration)
+    names = controllers_of(args.controllers)
     reference = make_reference(args.scenario, speed=args.speed)
     rows = []
     preset = None
-    for name in [c.strip() for c in args.controllers.split(",") if c.strip()]:
+    for name in names:
         cfg, preset = build_config(args, name)
         plant, cfg, plant_vehicle = build_plant(args, cfg)
         rows.append((name, simulate(reference, cfg, duration=args.duration, plant=plant,
@@ -54,4 +68,8 @@ def run(args) -> int:
     print(f"{reference.name}, plant {rows[0][1].get('plant', 'linear') if rows else '-'}, {preset} preset: Ts = {cfg.mpc.ts} s, Np = {cfg.mpc.horizon}, Nc = {cfg.mpc.control_horizon}, "
           f"Q = diag{tuple(cfg.weights.q)}, R = diag{tuple(cfg.weights.r)}\n")
     print(table(rows))
+    failed = [name for name, m in rows if m.get("aborted")]
+    if failed:  # as `lpv-mpc run`: a run that diverged or left the model's domain is a failed run
+        print(f"lpv-mpc compare: failed runs: {', '.join(failed)} (exit {EXIT_RUN_FAILED})", file=sys.stderr)
+        return EXIT_RUN_FAILED
     return 0

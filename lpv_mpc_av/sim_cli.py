@@ -11,6 +11,7 @@ import sys
 
 import numpy as np
 
+from av_foundation.ros.params import EXIT_RUN_FAILED
 from av_foundation.params import (CONTROLLERS, DISCRETISATIONS, THESIS_WEIGHTS, ParameterError,
                                default_controller_config, load_weights, thesis_preset)
 from lpv_mpc_av.sim import STEP_CLASSES
@@ -210,4 +211,7 @@ def run(args) -> int:
           f"step median {m.get('step_ms_median', nan):.3f} ms"
           + (f"  [{result.aborted}]" if result.aborted else ""))
     print(f"wrote {out / 'timeseries.csv'} and {out / 'metrics.json'}" + (" and figures" if args.plot else ""))
+    if result.aborted:  # as `lpv-mpc run`: a run that diverged or left the model's domain failed
+        print(f"lpv-mpc sim: the run failed: {result.aborted} (exit {EXIT_RUN_FAILED})", file=sys.stderr)
+        return EXIT_RUN_FAILED
     return 0

@@ -303,12 +303,32 @@ def tune(args, progress=True):
     return result, best, check, out, time.perf_counter() - t0
 
 
+def check_args(args) -> None:
+    """ParameterError for a value tune cannot start with (before any work)."""
+    from lpv_mpc_av.pso_run import STATE_FILE
+    from lpv_mpc_av.sim_cli import check_duration
+    check_duration(args.duration)
+    if args.workers is not None and args.workers < 1:
+        raise ParameterError(f"--workers must be a positive integer, got {args.workers}")
+    if args.resume is not None:
+        d = pathlib.Path(args.resume)
+        if not d.is_dir():
+            raise ParameterError(f"--resume {d}: no such directory")
+        if not (d / STATE_FILE).is_file():
+            raise ParameterError(f"--resume {d}: no checkpoint ({STATE_FILE}) to resume; start a new run with --out")
+
+
 def run(args) -> int:
     from lpv_mpc_av.pso_run import CheckpointMismatch
     try:
+        check_args(args)
         result, best, check, out, wall = tune(args, progress=not args.no_progress)
     except (ParameterError, CheckpointMismatch, FileExistsError, ImportError) as exc:
         print(f"lpv-mpc tune: error: {exc}", file=sys.stderr)
+        return 2
+    except (OSError, TimeoutError) as exc:  # e.g. a dask scheduler that cannot be reached
+        where = f" (dask scheduler {args.dask})" if args.dask else ""
+        print(f"lpv-mpc tune: error{where}: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
     m = check.get("metrics") or {}
     objective = objective_of(args)[0]

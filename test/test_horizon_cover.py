@@ -35,6 +35,8 @@ def test_span_and_rule():
     assert covers(window(t, t + 11 * TS), t, no_delay) and not covers(window(t, t + 11 * TS), t, s)
 
 
+@pytest.mark.ros
+@pytest.mark.jazzy
 @pytest.mark.parametrize("delay", [0.0, 0.1])
 def test_replay_schedule_gives_the_window_the_lockstep_node_waits_for(delay):
     """Window A, recorded before the state, reaches t + (Np + 1) Ts but not the delay beyond it;
