@@ -1,5 +1,7 @@
 """ROS parameters of the nodes, declared from the validated dataclasses in :mod:`av_foundation.params`,
-and the nodes' shared life cycle (init, spin, clean SIGINT/SIGTERM, exit codes).
+the parameters every node shares (:data:`MODE`, :data:`FRAME_ID`, :data:`EXECUTOR`: one declaration
+each) and :func:`node_main`, the nodes' entry to the package's one life cycle
+(:func:`av_foundation.ros.runtime.run_node`).
 
 Each parameter gets a ParameterDescriptor whose description and FloatingPointRange/IntegerRange
 come from the ``*_RANGES`` dicts, so ``ros2 param describe`` shows the same limits that the
@@ -10,23 +12,15 @@ one clear line and exits with :data:`EXIT_CONFIG`.
 """
 from __future__ import annotations
 
-import gc
 import sys
 from dataclasses import dataclass
 
 from av_foundation import params as P
-
-EXIT_OK = 0
-EXIT_RUNTIME = 1
-EXIT_CONFIG = 2
-EXIT_RUN_FAILED = 3  # the run failed: the plant diverged or left the model's domain (the log says why)
+from av_foundation.ros.runtime import (EXECUTORS, EXIT_CONFIG, EXIT_OK, EXIT_RUN_FAILED, EXIT_RUNTIME,  # noqa: F401
+                                       ConfigError, run_node)
 
 # ``-h``/``--help`` text lists these; nodes fill it from their specs.
 DOUBLE, INTEGER, STRING, BOOL, DOUBLE_ARRAY = "double", "integer", "string", "bool", "double[]"
-
-
-class ConfigError(ValueError):
-    """The node's configuration is unusable (unknown scenario, value out of range, ...)."""
 
 
 @dataclass(frozen=True)
@@ -70,6 +64,20 @@ def vehicle_specs(read_only: bool = True) -> list[Spec]:
 
 
 RO_NOTE = " (read-only: restart the node to change it)"
+
+# ------------------------------------------------------------------ the parameters every node shares
+REALTIME, LOCKSTEP = "realtime", "lockstep"
+MODES = (REALTIME, LOCKSTEP)
+MODE = Spec("mode", REALTIME, "realtime (the node clock; default) | lockstep (simulated time: the plant publishes "
+            "/clock and steps once per command, the reference and the controller follow it, setting "
+            "use_sim_time themselves)" + RO_NOTE, read_only=True, choices=MODES)
+FRAME_ID = Spec("frame_id", "", "the world frame: header.frame_id of the poses the node publishes (the plant's "
+                "vehicle/state and vehicle/start, the reference's paths, the controller's predicted path); '' = "
+                "the frame of the reference path the node follows (the controller's), map where it follows none"
+                + RO_NOTE, read_only=True)
+EXECUTOR = Spec("executor", "single", "rclpy executor the node spins in: single (SingleThreadedExecutor) | multi "
+                "(MultiThreadedExecutor, 2 threads) | events (rclpy's EventsExecutor; single where rclpy has none)"
+                + RO_NOTE, read_only=True, choices=EXECUTORS)
 
 
 def controller_specs() -> list[Spec]:
@@ -204,88 +212,17 @@ def weights_from_parameters(parameters, current: P.Weights) -> P.Weights | None:
 
 
 # ------------------------------------------------------------------ life cycle
-from av_foundation.ros.runtime import StopFlag  # noqa: E402  (shared with the recorder and player)
-
-
-def make_executor(context):
-    """SingleThreadedExecutor, or rclpy's EventsExecutor when LPV_MPC_EXECUTOR=events."""
-    import os
-    from rclpy.executors import SingleThreadedExecutor
-    if os.environ.get("LPV_MPC_EXECUTOR") == "events":
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor(context=context)
-    return SingleThreadedExecutor(context=context)
-
-
 def node_main(node_name: str, doc: str, specs: list[Spec], factory, argv=None) -> int:
-    """Run one node. ``factory`` builds it: a Node subclass or a function, called as
-    ``factory(context, stop)`` (a class takes them as its first two constructor arguments);
-    ConfigError means bad configuration (EXIT_CONFIG). The node may set ``node.exit_code`` to
-    end the spin loop. An exception escaping a callback is logged with its traceback and ends
-    the node with EXIT_RUNTIME. Returns the exit code."""
+    """``main()`` of a node configured by ROS parameters: ``-h``/``--help`` prints the module's
+    doc and its parameters; otherwise :func:`av_foundation.ros.runtime.run_node` runs it (the
+    package's one life cycle: exit codes, SIGINT/SIGTERM, the executor). ``factory`` builds the
+    node: a Node subclass or a function, called as ``factory(context, stop)``; ConfigError
+    means bad configuration (EXIT_CONFIG). The node may set ``node.exit_code`` to end the spin
+    loop. The executor is the node's ``executor`` parameter (:data:`EXECUTOR`, declared here
+    for every node). Returns the exit code."""
     argv = list(sys.argv if argv is None else argv)
     user = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
     if "-h" in user or "--help" in user:
-        print(help_text(node_name, doc, specs))
+        print(help_text(node_name, doc, [*specs, EXECUTOR]))
         return EXIT_OK
-    stop = StopFlag().install()
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-    from rclpy.signals import SignalHandlerOptions
-    context = rclpy.Context()
-    try:
-        rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # malformed --ros-args
-        print(f"[{node_name}] bad command line: {exc}", file=sys.stderr)
-        return EXIT_CONFIG
-    node = None
-    code = EXIT_OK
-    try:
-        try:
-            node = factory(context, stop)
-        except ConfigError as exc:
-            from rclpy.logging import get_logger
-            get_logger(node_name).error(f"bad configuration: {exc}")
-            return EXIT_CONFIG
-        except Exception:  # noqa: BLE001 - one clear log line and a runtime-error exit
-            import traceback
-            from rclpy.logging import get_logger
-            get_logger(node_name).error(f"could not start: {traceback.format_exc()}")
-            return EXIT_RUNTIME
-        executor = make_executor(context)
-        executor.add_node(node)
-        # Start-up objects (rclpy, numpy, numba, the node itself) live as long as the process:
-        # move them out of the cyclic collector's sight, so that a full collection scans only
-        # what the loop allocates. Otherwise one takes about 30 ms, most of a 50 ms period.
-        # No gc.collect() first: the node's subscriptions exist already, and messages arriving
-        # during a 30-100 ms collection before the first spin can overflow their queues.
-        gc.freeze()
-        try:
-            while not stop.is_set() and getattr(node, "exit_code", None) is None and context.ok():
-                executor.spin_once(timeout_sec=0.2)
-        except (KeyboardInterrupt, ExternalShutdownException):
-            raise
-        except Exception:  # noqa: BLE001 - a callback raised: log it, exit with EXIT_RUNTIME
-            import traceback
-            node.get_logger().error(f"unexpected error, shutting down: {traceback.format_exc()}")
-            node.exit_code = EXIT_RUNTIME
-        code = getattr(node, "exit_code", None)
-        if code is None:
-            code = EXIT_OK
-            if stop.signal_name:
-                node.get_logger().info(f"{stop.signal_name}: shutting down")
-        if hasattr(node, "close"):
-            node.close()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = EXIT_OK
-    finally:
-        if node is not None:
-            try:
-                node.destroy_node()
-            except Exception:  # noqa: BLE001 - shutting down anyway
-                pass
-        try:
-            rclpy.try_shutdown(context=context)
-        except Exception:  # noqa: BLE001
-            pass
-    return code
+    return run_node(node_name, argv, factory, executor=lambda node: declare(node, [EXECUTOR])[EXECUTOR.name])
