@@ -332,7 +332,7 @@ def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", dur
 
 def _add_trajectory(result: dict, traj: pathlib.Path, reference, cfg, sim: bool) -> None:
     """Metrics and achieved figures from the plant's trajectory (times relative to its origin)."""
-    from av_plant_sim.node import read_trajectory, trajectory_info
+    from av_plant_sim.trajectory import read_trajectory, trajectory_info
     t_ns, states, inputs, aborted = read_trajectory(traj)
     info = trajectory_info(traj)
     result["aborted"] = aborted
@@ -364,7 +364,7 @@ def _check_bag(result: dict, bag_dir, traj: pathlib.Path, ns: str) -> None:
     """Does the bag hold every state of the run (the trajectory's stamps)?"""
     if not traj.exists():
         return
-    from av_plant_sim.node import read_trajectory
+    from av_plant_sim.trajectory import read_trajectory
     try:
         from lpv_mpc_av.bag.reader import read_bag
         t_ns, _x, _u, _a = read_trajectory(traj)
