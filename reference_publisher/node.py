@@ -38,18 +38,15 @@ from av_foundation.ros import qos as Q
 from av_foundation.ros import topics as T
 from av_foundation.ros.topics import START
 from av_foundation.msg_math import NS_PER_S
-from av_foundation.ros.params import ConfigError, Spec, declare, node_main
+from av_foundation.ros.params import FRAME_ID, LOCKSTEP, MODE, ConfigError, Spec, declare, node_main
 from av_foundation.references import ReferenceError, make_reference
 
 NODE_NAME = "reference"
-MODES = ("realtime", "lockstep")
-DEFAULT_MODE = "realtime"
 
 
 def specs() -> list[Spec]:
     return [
-        Spec("mode", DEFAULT_MODE, "realtime (node clock; default) | lockstep (follows the plant's /clock: "
-             "sets use_sim_time)", read_only=True, choices=MODES),
+        MODE,
         Spec("scenario", "u_shape", "ramp | parabola | u_shape | lane_change | a path CSV (t,X,Y or X,Y)",
              read_only=True),
         Spec("speed", 0.0, "path speed [m/s] for an untimed CSV path (0 = none)", 0.0, 200.0, True),
@@ -60,7 +57,7 @@ def specs() -> list[Spec]:
         Spec("rate", 10.0, "windows per second of the node clock [Hz]", 0.01, 1000.0, True),
         Spec("start_time_ns", 0, "node-clock time [ns] of the scenario start; 0 = take it from vehicle/start "
              "(the plant's; before it arrives windows start at the current time)", read_only=True),
-        Spec("frame_id", "map", "frame of the paths", read_only=True),
+        FRAME_ID,
     ]
 
 
@@ -87,14 +84,14 @@ class ReferenceNode(Node):
         self.spacing_ns = int(round(v["spacing"] * NS_PER_S))
         self.count = int(round(v["window"] * NS_PER_S / self.spacing_ns)) + 1
         self.history_ns = int(round(v["history"] * NS_PER_S))
-        if self.mode == "lockstep" and not self.get_parameter("use_sim_time").value:
+        if self.mode == LOCKSTEP and not self.get_parameter("use_sim_time").value:
             self.get_logger().info("lockstep: following the plant's /clock (use_sim_time set)")
             self.set_parameters([Parameter("use_sim_time", value=True)])
         self.sim = bool(self.get_parameter("use_sim_time").value)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.fixed_origin = int(v["start_time_ns"]) or None
         self.origin_ns = self.fixed_origin   # None until vehicle/start (or start_time_ns)
-        self.frame_id = v["frame_id"]
+        self.frame_id = v["frame_id"] or C.MAP_FRAME
         self.published = 0
         self.last_pre_now = None
         qos_errors = dict(incompatible_qos=self._incompatible_qos)
@@ -126,7 +123,7 @@ class ReferenceNode(Node):
             if p.name == "use_sim_time" and bool(p.value) != self.sim:
                 return SetParametersResult(
                     successful=False, reason=f"use_sim_time cannot change while the reference runs (mode "
-                    f"{self.mode}" + (": it follows the plant's /clock" if self.mode == "lockstep" else "")
+                    f"{self.mode}" + (": it follows the plant's /clock" if self.mode == LOCKSTEP else "")
                     + "); restart the node to change it")
         return SetParametersResult(successful=True)
 
