@@ -269,6 +269,10 @@ class PlayerNode(Node):
             self.clock_thread = _ClockThread(clock_pub, args.clock)
         self.published = 0
 
+    def main_loop(self, _executor, stop) -> None:
+        """The life cycle's main loop (:func:`av_foundation.ros.runtime.run_node`): play the bag."""
+        self.play(stop)
+
     def play(self, stop) -> None:
         from rclpy.duration import Duration
         from tqdm import tqdm
@@ -354,10 +358,9 @@ class PlayerNode(Node):
 
 
 def _run(args, rclpy_argv) -> int:
-    import rclpy
     from rclpy.logging import get_logger
 
-    from av_foundation.ros.runtime import StopFlag, init_rclpy
+    from av_foundation.ros.runtime import StopFlag, run_node
     from .rosutil import message_class
 
     if args.rate <= 0:
@@ -376,19 +379,12 @@ def _run(args, rclpy_argv) -> int:
         for c in source.connections:
             if not args.topics or c.topic in args.topics:
                 message_class(c.msgtype)
-        context = init_rclpy(rclpy_argv or ["player"])
-        node = None
-        try:
-            node = PlayerNode(source, args, context=context)
-            node.play(stop)
-        finally:
-            if node is not None:
-                node.destroy_node()
-            if context.ok():
-                rclpy.shutdown(context=context)
+        # the package's one life cycle; PlayerNode.main_loop publishes (no executor needed)
+        return run_node("player", rclpy_argv or ["player"],
+                        lambda context, _stop: PlayerNode(source, args, context=context),
+                        executor=None, stop=stop, passthrough=(BagError,))
     finally:
         source.close()
-    return 0
 
 
 def _from_rosbags_qos(offers):

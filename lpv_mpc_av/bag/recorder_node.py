@@ -10,16 +10,17 @@ against the recorder's namespace (``--ros-args -r __ns:=/car1`` records /car1/ve
 The run contract's topics (av_foundation.ros.topics) are subscribed at start-up with the contract's
 QoS (reliable; transient local for the latched topics: reference/full_path, reference/path,
 vehicle/start, so that what was published before the recorder was up is still delivered), so
-nothing published after the recorder is up is missed; their bag channels are registered when the first publisher is seen,
-with that publisher's offered QoS (a best-effort publisher gets a matching subscription then).
-Other topics (``--all``, or not in the contract) are subscribed once a publisher is seen, with the
-QoS that matches every publisher (reliable / transient local only when all publishers are).
-With ``--ready-file PATH`` the recorder writes PATH once its start-up subscriptions exist. Callbacks only queue;
-a writer thread appends to the bag and closes chunks by size and by age (``--chunk-duration``,
-default 0.25 s), so a SIGKILL loses at most the last chunk duration plus one writer period
-(20 ms) of messages; every completed chunk stays readable (``lpv-mpc bag repair`` restores
-metadata.yaml and the summary). SIGINT and SIGTERM
-drain what DDS already delivered, then close the bag properly.
+nothing published after the recorder is up is missed; their bag channels are registered when the
+first publisher is seen, with that publisher's offered QoS (a best-effort publisher gets a matching
+subscription then). Other topics (``--all``, or not in the contract) are subscribed once a
+publisher is seen, with the QoS that matches every publisher (reliable / transient local only when
+all publishers are). With ``--ready-file PATH`` the recorder writes PATH once its start-up
+subscriptions exist. Callbacks only queue; a writer thread appends to the bag and closes chunks by
+size and by age (``--chunk-duration``, default 0.25 s), so a SIGKILL loses at most the last chunk
+duration plus one writer period (20 ms) of messages; every completed chunk stays readable
+(``lpv-mpc bag repair`` restores metadata.yaml and the summary). SIGINT, SIGTERM and the end of
+``--duration`` drain what DDS already delivered, then close the bag properly; the node runs
+through the package's one life cycle (:func:`av_foundation.ros.runtime.run_node`).
 """
 from __future__ import annotations
 
@@ -27,7 +28,6 @@ import argparse
 import collections
 import datetime
 import functools
-import gc
 import sys
 import struct
 import threading
@@ -37,33 +37,12 @@ from collections import Counter
 from rclpy.node import Node
 
 from av_foundation.ros import topics as T
-from .errors import BagError, UnknownMessageTypeError
+from av_foundation.ros.runtime import EXECUTORS, EXIT_OK, EXIT_RUNTIME
 from av_foundation.ros.topics import ALL_EXCLUDED, DEFAULT_TOPICS, TOPIC_TYPES
+from .errors import BagError, UnknownMessageTypeError
 
 DEFAULT_DEPTH = 2000
 DEFAULT_CHUNK_DURATION_S = 0.25
-
-# Topics of this round's contract that topics.py may not list yet (interface contract item 1):
-# recorded by default, with these types.
-START_TOPIC = "vehicle/start"
-DEBUG_TOPIC = "controller/debug"
-EXTRA_TYPES = {START_TOPIC: "std_msgs/msg/Header", DEBUG_TOPIC: "diagnostic_msgs/msg/DiagnosticArray"}
-# Published reliable + transient local: subscribed transient local, so that the last sample
-# published before the recorder's subscription matched is still delivered.
-
-
-def _bare(name: str) -> str:
-    return name.lstrip("/")
-
-
-def contract_types() -> dict[str, str]:
-    """Unresolved contract topic name -> type, topics.py's plus this round's new ones."""
-    out = dict(TOPIC_TYPES)
-    have = {_bare(n) for n in out}
-    for name, typ in EXTRA_TYPES.items():
-        if name not in have:
-            out[name] = typ
-    return out
 
 
 def default_output() -> str:
@@ -94,7 +73,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help="stop after this many wall-clock seconds")
     parser.add_argument("--use-sim-time", action="store_true",
                         help="stamp with /clock (same as --ros-args -p use_sim_time:=true)")
-    parser.add_argument("--executor", choices=("events", "single", "multi"), default="events",
+    parser.add_argument("--executor", choices=EXECUTORS, default="events",
                         help="rclpy executor (default: events, the fastest; where it is missing, "
                              "single). Kilted's EventsExecutor cannot call callbacks that take "
                              "message info (SystemError), so with it publish_time = log time; "
@@ -116,16 +95,15 @@ class RecorderNode(Node):
 
     def __init__(self, writer, *, topics=None, record_all=False, depth=DEFAULT_DEPTH,
                  discovery_period=0.2, ready_file=None, message_info=True, context=None,
-                 parameter_overrides=None, type_overrides=None):
+                 parameter_overrides=None, type_overrides=None, duration=None, stop=None, output=""):
         super().__init__("recorder", context=context, parameter_overrides=parameter_overrides or [])
-        node = self
-        self.node = self
         self.writer = writer
-        types = contract_types()
+        self.exit_code = None  # the life cycle spins until it is set: 0 after ``duration``, 1 on a write error
+        self.stop, self.output = stop, output
         # the contract's types, with --type overrides (a command type other than JointState)
-        self.contract = {self.resolve(n): t for n, t in {**types, **(type_overrides or {})}.items()}
+        self.contract = {self.resolve(n): t for n, t in {**TOPIC_TYPES, **(type_overrides or {})}.items()}
         self.latched = {self.resolve(n) for n in T.LATCHED}
-        self.topics = [self.resolve(t) for t in (topics if topics is not None else types)]
+        self.topics = [self.resolve(t) for t in (topics if topics is not None else TOPIC_TYPES)]
         self.record_all = record_all
         self.depth = depth
         self.message_info = message_info
@@ -138,8 +116,8 @@ class RecorderNode(Node):
         self.received = Counter()
         self.queue: collections.deque = collections.deque()
         self._stop_writer = threading.Event()
-        self._clock = node.get_clock()
-        self._sim_time = bool(node.get_parameter("use_sim_time").value)
+        self._clock = self.get_clock()
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self._clock_topic = self.resolve("/clock")
         self._preclock: list = []  # (topic, data, publish time) received before the first /clock
         self.last_receive = time.monotonic()
@@ -155,8 +133,15 @@ class RecorderNode(Node):
         # Steady clock: with use_sim_time a ROS-time timer would wait for the first /clock,
         # which only flows once discovery has subscribed to it.
         from rclpy.clock import Clock, ClockType
-        self.timer = node.create_timer(discovery_period, self.discover,
-                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.timer = self.create_timer(discovery_period, self.discover, clock=steady)
+        if duration:
+            self.stop_timer = self.create_timer(duration, self._duration_over, clock=steady)
+
+    def _duration_over(self):
+        self.stop_timer.cancel()
+        if self.exit_code is None:
+            self.exit_code = EXIT_OK
 
     def resolve(self, name: str) -> str:
         """A topic name resolved against the node's namespace (and remappings)."""
@@ -166,10 +151,7 @@ class RecorderNode(Node):
             return name if name.startswith("/") else "/" + name
 
     def _subscribe(self, cls, topic, qos):
-        if self.message_info:
-            cb = functools.partial(self._on_message_info, topic)
-        else:
-            cb = functools.partial(self._on_message, topic)
+        cb = functools.partial(self._on_message_info if self.message_info else self._on_message, topic)
         return self.create_subscription(cls, topic, cb, qos, raw=True)
 
     # --- discovery -----------------------------------------------------------------------
@@ -186,7 +168,7 @@ class RecorderNode(Node):
             try:
                 cls = message_class(msgtype)
             except (UnknownMessageTypeError, BagError) as exc:
-                self.node.get_logger().error(f"not recording {topic}: {exc}")
+                self.get_logger().error(f"not recording {topic}: {exc}")
                 self.failed.add(topic)
                 continue
             self.subs[topic] = self._subscribe(cls, topic, request.to_rclpy())
@@ -194,7 +176,7 @@ class RecorderNode(Node):
 
     def candidates(self) -> list[str]:
         if self.record_all:
-            return sorted(name for name, _types in self.node.get_topic_names_and_types()
+            return sorted(name for name, _types in self.get_topic_names_and_types()
                           if name not in ALL_EXCLUDED)
         return self.topics
 
@@ -209,12 +191,12 @@ class RecorderNode(Node):
         for topic in self.candidates():
             if topic in self.failed or (topic in self.subs and topic not in self.early):
                 continue
-            infos = self.node.get_publishers_info_by_topic(topic)
-            infos = [i for i in infos if not (i.node_name == self.node.get_name()
-                                              and i.node_namespace == self.node.get_namespace())]
+            infos = self.get_publishers_info_by_topic(topic)
+            infos = [i for i in infos if not (i.node_name == self.get_name()
+                                              and i.node_namespace == self.get_namespace())]
             if not infos:
                 continue
-            log = self.node.get_logger()
+            log = self.get_logger()
             types = sorted({i.topic_type for i in infos})
             if len(types) > 1:
                 log.error(f"not recording {topic}: publishers disagree on its type ({', '.join(types)})")
@@ -241,7 +223,7 @@ class RecorderNode(Node):
                          f"durability={request.durability} depth={request.depth} (subscribed at start-up)")
                 continue
             if early is not None:  # the publishers need another QoS (or type): resubscribe
-                self.node.destroy_subscription(self.subs.pop(topic))
+                self.destroy_subscription(self.subs.pop(topic))
                 with self._reg_lock:
                     stale = self.pending.pop(topic, [])
                 if stale:
@@ -264,7 +246,7 @@ class RecorderNode(Node):
             try:
                 self._register(topic, msgtype, offers, str(infos[0].topic_type_hash))
             except (UnknownMessageTypeError, BagError) as exc:
-                self.node.destroy_subscription(sub)
+                self.destroy_subscription(sub)
                 log.error(f"not recording {topic}: {exc}")
                 self.failed.add(topic)
                 continue
@@ -282,7 +264,7 @@ class RecorderNode(Node):
                 try:
                     self._register(topic, msgtype, [])
                 except BagError as exc:
-                    self.node.get_logger().error(f"{topic}: {exc}")
+                    self.get_logger().error(f"{topic}: {exc}")
 
     # --- data path -----------------------------------------------------------------------
     def _stamp_ns(self) -> int:
@@ -352,6 +334,7 @@ class RecorderNode(Node):
                 writer.maybe_flush()
             except Exception as exc:  # noqa: BLE001 - reported at close
                 self.write_error = exc
+                self.exit_code = EXIT_RUNTIME  # ends the spin loop
                 return
             if stopping and not q:
                 with self._reg_lock:
@@ -366,15 +349,27 @@ class RecorderNode(Node):
             executor.spin_once(timeout_sec=0.05)
 
     def close(self):
+        """Close the bag (registering what was seen since the last discovery) and log what was
+        recorded; a write error sets ``exit_code`` to EXIT_RUNTIME. Returns the bag's metadata."""
         self.discover()  # register channels of publishers seen since the last discovery tick
         for sub in self.subs.values():
-            self.node.destroy_subscription(sub)
+            self.destroy_subscription(sub)
         self.register_leftovers()
         self.queue.extend((tp, 0, d, p) for tp, d, p in self._preclock)  # never got a clock
         self._preclock.clear()
         self._stop_writer.set()
         self._thread.join(timeout=60)
-        return self.writer.close()
+        md = self.writer.close()
+        log = self.get_logger()
+        signal_name = self.stop.signal_name if self.stop is not None else None
+        log.info(f"bag closed: {self.output} ({md.message_count} messages written, "
+                 f"{sum(self.received.values())} received{', stopped by ' + signal_name if signal_name else ''})")
+        for topic in sorted(set(self.received) | set(self.subs)):
+            log.info(f"  {topic}: {self.received.get(topic, 0)} received, {md.counts().get(topic, 0)} written")
+        if self.write_error is not None:
+            print(f"recorder: error: writing failed: {self.write_error}", file=sys.stderr)
+            self.exit_code = EXIT_RUNTIME
+        return md
 
 
 def _param(node, name, default, cli_value):
@@ -383,91 +378,65 @@ def _param(node, name, default, cli_value):
     return cli_value if cli_value is not None else value
 
 
-def run(args, rclpy_argv=None) -> int:
-    import rclpy
+def recorder_factory(args, message_info: bool):
+    """``factory(context, stop)`` for :func:`av_foundation.ros.runtime.run_node`: the parameters
+    (a CLI option, else the ROS parameter of that name), the bag writer, the RecorderNode."""
     from rclpy.parameter import Parameter
 
-    from av_foundation.ros.runtime import StopFlag, init_rclpy, make_executor
+    from lpv_mpc_av.procs import ros_distro  # ROS_DISTRO, or told by the installed rclpy
+    from .metadata import DEFAULT_DISTRO
     from .writer import BagWriter
 
-    stop = StopFlag().install()
-    context = init_rclpy(rclpy_argv or ["recorder"])
-    overrides = [Parameter("use_sim_time", Parameter.Type.BOOL, True)] if args.use_sim_time else []
-    # the parameters are read before the bag exists: a throw-away node holds them
-    pnode = Node("recorder", context=context, parameter_overrides=overrides)
-    log = pnode.get_logger()
-    recorder = None
-    writer = None
-    code = 0
-    output = None
-    try:
-        output = _param(pnode, "output", "", args.output) or default_output()
-        topics = _param(pnode, "topics", list(contract_types()), args.topics)
-        record_all = bool(_param(pnode, "all", False, True if args.all else None))
-        version = int(_param(pnode, "metadata_version", 9, args.metadata_version))
-        depth = int(_param(pnode, "qos_depth", DEFAULT_DEPTH, args.qos_depth))
-        period = float(_param(pnode, "discovery_period", 0.2, args.discovery_period))
-        chunk = int(_param(pnode, "chunk_size", 256 * 1024, args.chunk_size))
-        duration = float(_param(pnode, "chunk_duration", DEFAULT_CHUNK_DURATION_S, args.chunk_duration))
-        sim = bool(pnode.get_parameter("use_sim_time").value)
-        if duration <= 0:
-            raise BagError(f"chunk_duration must be positive, not {duration}")
-        pnode.destroy_node()
-        pnode = None
-        from lpv_mpc_av.procs import ros_distro  # ROS_DISTRO, or told by the installed rclpy
-        from .metadata import DEFAULT_DISTRO
-        writer = BagWriter(output, version=version, chunk_size=chunk, flush_interval_s=duration,
+    def build(context, stop):
+        overrides = [Parameter("use_sim_time", Parameter.Type.BOOL, True)] if args.use_sim_time else []
+        # the parameters are read before the bag exists: a throw-away node holds them
+        pnode = Node("recorder", context=context, parameter_overrides=overrides)
+        try:
+            output = _param(pnode, "output", "", args.output) or default_output()
+            topics = _param(pnode, "topics", list(TOPIC_TYPES), args.topics)
+            record_all = bool(_param(pnode, "all", False, True if args.all else None))
+            version = int(_param(pnode, "metadata_version", 9, args.metadata_version))
+            depth = int(_param(pnode, "qos_depth", DEFAULT_DEPTH, args.qos_depth))
+            period = float(_param(pnode, "discovery_period", 0.2, args.discovery_period))
+            chunk = int(_param(pnode, "chunk_size", 256 * 1024, args.chunk_size))
+            chunk_s = float(_param(pnode, "chunk_duration", DEFAULT_CHUNK_DURATION_S, args.chunk_duration))
+            sim = bool(pnode.get_parameter("use_sim_time").value)
+            if chunk_s <= 0:
+                raise BagError(f"chunk_duration must be positive, not {chunk_s}")
+        finally:
+            pnode.destroy_node()
+        writer = BagWriter(output, version=version, chunk_size=chunk, flush_interval_s=chunk_s,
                            overwrite=args.overwrite, ros_distro=ros_distro() or DEFAULT_DISTRO)
-        executor = make_executor(args.executor, context)
-        events = "EventsExecutor" in type(executor).__name__
-        recorder = RecorderNode(writer, topics=topics, record_all=record_all, depth=depth,
-                                discovery_period=period, ready_file=args.ready_file,
-                                message_info=not events, context=context,
-                                parameter_overrides=overrides,
-                                type_overrides=dict(t.split("=", 1) for t in args.type if "=" in t))
-        log = recorder.get_logger()
-        log.info(f"recording to {output} (metadata v{version}, "
-                 f"{'all topics' if record_all else ' '.join(recorder.topics)}, "
-                 f"{'sim' if sim else 'system'} time, chunks of {duration:g} s, publish time "
-                 f"{'= log time (events executor)' if events else 'from the source timestamp'})")
-        executor.add_node(recorder)
-        # Start-up objects (rclpy, the node, the writer) live as long as the process: out of the
-        # cyclic collector's sight (as the other nodes do; no collect first, the subscriptions
-        # already receive)
-        gc.freeze()
-        t_stop = time.monotonic() + args.duration if args.duration else None
-        while not stop.is_set() and context.ok():
-            executor.spin_once(timeout_sec=0.1)
-            if t_stop is not None and time.monotonic() >= t_stop:
-                break
-            if recorder.write_error is not None:
-                raise recorder.write_error
-        recorder.drain(executor)
+        try:
+            recorder = RecorderNode(writer, topics=topics, record_all=record_all, depth=depth,
+                                    discovery_period=period, ready_file=args.ready_file,
+                                    message_info=message_info, context=context, parameter_overrides=overrides,
+                                    type_overrides=dict(t.split("=", 1) for t in args.type if "=" in t),
+                                    duration=args.duration, stop=stop, output=output)
+        except BaseException:
+            writer.close()
+            raise
+        recorder.get_logger().info(
+            f"recording to {output} (metadata v{version}, "
+            f"{'all topics' if record_all else ' '.join(recorder.topics)}, "
+            f"{'sim' if sim else 'system'} time, chunks of {chunk_s:g} s, publish time "
+            f"{'from the source timestamp' if message_info else '= log time (events executor)'})")
+        return recorder
+    return build
+
+
+def run(args, rclpy_argv=None) -> int:
+    """Record until SIGINT/SIGTERM or ``--duration``, through the package's one life cycle; then
+    drain what DDS already delivered and close the bag. Exit status: 0, 1 when writing failed,
+    a BagError's own code (the bag cannot be created, a bad option)."""
+    from av_foundation.ros.runtime import resolve_executor, run_node
+    kind = resolve_executor(args.executor)
+    try:
+        return run_node("recorder", rclpy_argv or ["recorder"], recorder_factory(args, message_info=kind != "events"),
+                        executor=kind, period=0.1, passthrough=(BagError,))
     except BagError as exc:
         print(f"recorder: error: {exc}", file=sys.stderr)
-        code = exc.exit_code
-    finally:
-        try:
-            if recorder is not None:
-                md = recorder.close()
-                total = sum(recorder.received.values())
-                log.info(f"bag closed: {output} ({md.message_count} messages written, "
-                         f"{total} received{', stopped by ' + stop.signal_name if stop.signal_name else ''})")
-                for topic in sorted(set(recorder.received) | set(recorder.subs)):
-                    log.info(f"  {topic}: {recorder.received.get(topic, 0)} received, "
-                             f"{md.counts().get(topic, 0)} written")
-                if recorder.write_error is not None:
-                    print(f"recorder: error: writing failed: {recorder.write_error}", file=sys.stderr)
-                    code = 1
-            elif writer is not None:
-                writer.close()
-        finally:
-            for n in (recorder, pnode):
-                if n is not None:
-                    n.destroy_node()
-            if context.ok():
-                rclpy.shutdown(context=context)
-    return code
+        return exc.exit_code
 
 
 def main(argv=None) -> int:
