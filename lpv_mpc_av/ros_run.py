@@ -20,7 +20,9 @@ model's domain (the plant's exit 3; the reason is reported); ``incomplete`` (1) 
 of what was asked (duration, steps, states missing from the bag); ``error`` (1) a node failed or
 a time limit passed; bad configuration exits 2.
 
-Python API: :func:`run_closed_loop` (used by ``lpv-mpc demo``, the benchmark and the tests).
+Python API: :func:`run_closed_loop` (used by ``lpv-mpc demo``, the benchmark and the tests); what
+it makes of a finished run (metrics, the bag check, the judgement, the printed summary):
+:mod:`lpv_mpc_av.run_outcome`.
 """
 from __future__ import annotations
 
@@ -35,12 +37,12 @@ import time
 
 import yaml
 
-from lpv_mpc_av import metrics as M
 from av_foundation import params as P
 from lpv_mpc_av import procs
 from av_foundation.ros import topics as T
 from av_foundation.msg_math import NS_PER_S
-from av_foundation.ros.params import EXIT_CONFIG, EXIT_OK, EXIT_RUN_FAILED, EXIT_RUNTIME
+from av_foundation.ros.params import EXIT_CONFIG, EXIT_OK, EXIT_RUN_FAILED, EXIT_RUNTIME, LOCKSTEP, MODES
+from lpv_mpc_av.run_outcome import add_trajectory, annotate_run_bag, check_bag, judge, print_summary
 
 MODULES = {
     "plant": "av_plant_sim.node",
@@ -48,14 +50,11 @@ MODULES = {
     "controller": "lpv_mpc_controller.node",
     "recorder": "lpv_mpc_av.bag.recorder_node",
 }
-MODES = ("lockstep", "realtime")
 OUTCOMES = ("completed", "failed", "incomplete", "error")
 EXIT_FOR_OUTCOME = {"completed": EXIT_OK, "failed": EXIT_RUN_FAILED, "incomplete": EXIT_RUNTIME,
                     "error": EXIT_RUNTIME}
 START_LINE = "started: t0 = "   # the plant's log line when it fixes the origin
 DEFAULT_START_TIMEOUT_S = 300.0  # start-up: processes, DDS discovery, a first numba compile on a loaded machine
-REALTIME_MIN_STEP_FRACTION = 0.9  # realtime: fewer controller steps than this share of duration/ts is reported
-REALTIME_START_ACK_S = 0.5  # realtime: vehicle/start acknowledged by the reference later than this is reported
 
 
 class RunError(RuntimeError):
@@ -135,7 +134,7 @@ def normalise_namespace(namespace: str | None) -> str:
     return ns
 
 
-def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", duration: float | None = None,
+def run_closed_loop(scenario: str, controller="lpv", mode: str = LOCKSTEP, duration: float | None = None,
                     out_dir="out/run", bag_dir=None, domain_id: int | None = None, weights=None, *,
                     speed: float | None = None, timeout_s: float | None = None,
                     start_timeout_s: float | None = None, substeps: int | None = None,
@@ -194,7 +193,7 @@ def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", dur
     if domain_id is None:
         domain_id = int(os.environ.get("ROS_DOMAIN_ID", "42"))
     env = procs.ros_env(domain_id)
-    sim = mode == "lockstep"
+    sim = mode == LOCKSTEP
     s = cfg.mpc
     ts = s.ts_ns / NS_PER_S
     ros_args = namespace_args(ns, sim)
@@ -318,103 +317,16 @@ def run_closed_loop(scenario: str, controller="lpv", mode: str = "lockstep", dur
     if ctl_json.exists():
         result["controller_summary"] = json.loads(ctl_json.read_text())
     if traj.exists():
-        _add_trajectory(result, traj, reference, cfg, sim)
+        add_trajectory(result, traj, reference, cfg, sim)
     if bag_dir is not None and result["exit_codes"].get("recorder") == 0:
-        _check_bag(result, bag_dir, traj, ns)
-        _annotate_bag(bag_dir, scenario, {k: v for k, v in cparams.items()
+        check_bag(result, bag_dir, traj, ns)
+        annotate_run_bag(bag_dir, scenario, {k: v for k, v in cparams.items()
                                           if k not in ("mode", "summary_json", "use_sim_time")}, result)
-    _judge(result, duration, ts, sim)
+    judge(result, duration, ts, sim)
     (out / "summary.json").write_text(json.dumps(result, indent=1, default=str))
     if not quiet:
         print_summary(result)
     return result
-
-
-def _add_trajectory(result: dict, traj: pathlib.Path, reference, cfg, sim: bool) -> None:
-    """Metrics and achieved figures from the plant's trajectory (times relative to its origin)."""
-    from av_plant_sim.trajectory import read_trajectory, trajectory_info
-    t_ns, states, inputs, aborted = read_trajectory(traj)
-    info = trajectory_info(traj)
-    result["aborted"] = aborted
-    if aborted and result["outcome"] == "failed":
-        result["failure"] = aborted
-    origin = int(info["origin_ns"]) if info.get("origin_ns", "None") not in ("None", "") else (
-        int(t_ns[0]) if len(t_ns) else None)
-    result["origin_ns"] = origin
-    result["steps"] = max(0, len(t_ns) - 1)
-    if "hold_wall_s" in info:
-        result["hold_wall_s"] = float(info["hold_wall_s"])
-    if "start_acked_s" in info:  # realtime: when the reference had acknowledged vehicle/start
-        result["start_acked_s"] = None if info["start_acked_s"] == "None" else float(info["start_acked_s"])
-    if len(t_ns) > 1:
-        t = (t_ns - origin) / NS_PER_S
-        qp_fail = result.get("controller_summary", {}).get("qp_failures", 0)
-        result["metrics"] = M.evaluate(t, states, inputs, reference, cfg.constraints, cfg.vehicle,
-                                       qp_failures=qp_fail)
-        result["sim_time_s"] = result["achieved_duration_s"] = float(t[-1])
-        if "loop_wall_s" in info:
-            result["loop_wall_s"] = float(info["loop_wall_s"])
-            if sim:
-                result["realtime_factor"] = float(t[-1]) / max(result["loop_wall_s"], 1e-9)
-    else:
-        result["sim_time_s"] = result["achieved_duration_s"] = 0.0
-
-
-def _check_bag(result: dict, bag_dir, traj: pathlib.Path, ns: str) -> None:
-    """Does the bag hold every state of the run (the trajectory's stamps)?"""
-    if not traj.exists():
-        return
-    from av_plant_sim.trajectory import read_trajectory
-    try:
-        from lpv_mpc_av.bag.reader import read_bag
-        t_ns, _x, _u, _a = read_trajectory(traj)
-        topic = T.resolve(T.STATE, ns)
-        stamps = {m.header.stamp.sec * NS_PER_S + m.header.stamp.nanosec
-                  for _t, m in read_bag(bag_dir, [topic]).get(topic, [])}
-    except Exception as exc:  # noqa: BLE001 - a bag that cannot be read is reported, not fatal here
-        result["issues"].append(f"the bag could not be read back: {type(exc).__name__}: {exc}")
-        return
-    wanted = {int(t) for t in t_ns}
-    result["bag_states"] = len(wanted & stamps)
-    missing = len(wanted - stamps)
-    if missing:
-        result["issues"].append(f"the bag holds {len(wanted) - missing} of the run's {len(wanted)} states "
-                                f"({missing} missing)")
-
-
-def _judge(result: dict, duration: float, ts: float, sim: bool) -> None:
-    """Compare what was achieved with what was asked; set outcome, ok and error."""
-    steps_req = int(round(duration / ts)) if sim else None
-    result["steps_requested"] = steps_req
-    if result["outcome"] in ("completed", "failed"):
-        issues = result["issues"]
-        if result["outcome"] == "completed":
-            achieved = result.get("achieved_duration_s", 0.0)
-            if achieved < duration - (0.5 * ts if sim else max(2 * ts, 0.05)):
-                issues.insert(0, f"ran {achieved:.3f} s of the {duration:g} s asked")
-            if sim and result.get("steps") != steps_req:
-                issues.append(f"{result.get('steps')} of {steps_req} control periods")
-            c = result.get("controller_summary")
-            if not sim and c is not None:
-                want = duration / ts
-                if c.get("steps", 0) < REALTIME_MIN_STEP_FRACTION * want:
-                    issues.append(f"the controller answered {c.get('steps', 0)} of the run's {want:.0f} periods")
-            elif not sim and c is None:
-                issues.append("the controller wrote no summary")
-            if not sim and "start_acked_s" in result:
-                late = result["start_acked_s"]
-                if late is None or late > REALTIME_START_ACK_S:
-                    issues.append("the reference learned the run's start " + (
-                        "never" if late is None else f"{late:.2f} s late") + ": until then its windows were "
-                        "anchored at their own time")
-            if issues:
-                result["outcome"] = "incomplete"
-                result["error"] = "; ".join(issues)
-        elif result["outcome"] == "failed":
-            result["error"] = f"the run failed: {result.get('failure') or 'the plant exited with code 3'}"
-            if issues:
-                result["error"] += "; " + "; ".join(issues)
-    result["ok"] = result["outcome"] == "completed"
 
 
 def _wait_for_recorder(rec: procs.ManagedProcess, topics, timeout_s: float = 15.0) -> None:
@@ -433,50 +345,6 @@ def _wait_for_recorder(rec: procs.ManagedProcess, topics, timeout_s: float = 15.
           "starting anyway", file=sys.stderr)
 
 
-def _annotate_bag(bag_dir, scenario, params, result) -> None:
-    """Store scenario and controller parameters in the bag's metadata (for lpv-mpc replay-check)."""
-    try:
-        from lpv_mpc_av.bag.replay_check import annotate_bag
-    except ImportError:
-        return
-    try:
-        annotate_bag(bag_dir, scenario=scenario, controller_params=params, aborted=result.get("aborted") or "")
-    except Exception as exc:  # noqa: BLE001 - the bag itself is fine; say why it has no annotation
-        result["bag_annotation_error"] = f"{type(exc).__name__}: {exc}"
-
-
-def print_summary(r: dict) -> None:
-    status = {"completed": "ok", "failed": "FAILED (the run failed)", "incomplete": "INCOMPLETE",
-              "error": "ERROR"}[r.get("outcome", "error")]
-    loop = (f"; closed loop {r['loop_wall_s']:.2f} s, {r['realtime_factor']:.1f}x real time"
-            if r.get("realtime_factor") else "")
-    ns = f" in {r['namespace']}" if r.get("namespace", "/") != "/" else ""
-    print(f"lpv-mpc run: {r['scenario']} / {r['controller']} / {r['mode']}{ns}: {status} "
-          f"({r.get('sim_time_s', 0.0):.2f} s of {r['duration_s']:g} s asked, {r.get('steps', 0)} steps"
-          + (f" of {r['steps_requested']}" if r.get("steps_requested") is not None else "")
-          + f"; {r['wall_s']:.2f} s wall with start-up{loop})")
-    if r.get("start_delay_s") is not None:
-        print(f"  shared start {r['start_delay_s']:.2f} s after launch (t0 = "
-              f"{(r.get('origin_ns') or 0) / NS_PER_S:.3f} s; nothing of the scenario is lost to the start-up)")
-    if r.get("error"):
-        print(f"error: {r['error']}" if r.get("outcome") != "failed" else f"  {r['error']}")
-    m = r.get("metrics")
-    if m:
-        print(f"  cross-track max {m['cross_track_max_m']:.4f} m, rms {m['cross_track_rms_m']:.4f} m; "
-              f"position max {m['position_max_m']:.4f} m; fitness {m['fitness']:.3f}")
-    c = r.get("controller_summary")
-    if c:
-        print(f"  controller: {c['steps']} steps ({c['warn']} warn, {c['error']} error, {c['safe']} safe), "
-              f"{c['qp_failures']} QP failures, {c['deadline_misses']} deadline misses, max step "
-              f"{c['step_ms_max']:.2f} ms, max latency {c['latency_max_ms']:.2f} ms")
-    if r.get("aborted") and r.get("outcome") != "failed":
-        print(f"  aborted: {r['aborted']}")
-    print(f"  outputs: {r['out_dir']} (summary.json, trajectory.csv, controller.json, params/)")
-    print(f"  logs:    {', '.join(f'{k}: {v}' for k, v in r['logs'].items())}")
-    if r.get("bag_dir"):
-        print(f"  bag:     {r['bag_dir']}")
-
-
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     from lpv_mpc_av.sim_cli import add_config_arguments, add_plant_arguments
     # the same controller options as lpv-mpc sim: --scenario, --speed, --preset, --ts, --horizon,
@@ -484,7 +352,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     add_config_arguments(parser)
     add_plant_arguments(parser)
     parser.add_argument("--controller", default="lpv", choices=P.CONTROLLERS, help="MPC formulation (default lpv)")
-    parser.add_argument("--mode", default="lockstep", choices=MODES,
+    parser.add_argument("--mode", default=LOCKSTEP, choices=MODES,
                         help="lockstep: simulated time, deterministic (default); realtime: wall clock")
     parser.add_argument("--duration", type=float, default=None,
                         help="seconds to run from the shared start (default: the scenario's)")

@@ -113,9 +113,9 @@ def test_any_file_gives_params_or_a_parameter_error(tmp_path_factory, text):
 
 # ------------------------------------------------------------------ lpv-mpc run's judgement
 def judged(outcome="completed", duration=10.0, ts=0.05, sim=True, **kw):
-    from lpv_mpc_av.ros_run import _judge
+    from lpv_mpc_av.run_outcome import judge
     r = {"outcome": outcome, "issues": [], "error": "", "failure": "", **kw}
-    _judge(r, duration, ts, sim)
+    judge(r, duration, ts, sim)
     return r
 
 
