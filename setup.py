@@ -65,7 +65,7 @@ setup(
         "rosbags>=0.10",
         "mcap>=1.2",
         "mcap-ros2-support>=0.5",
-        "zstandard>=0.21",  # MCAP chunk decompression (lpv_mpc_av/bag/mcapscan.py)
+        "zstandard>=0.21",  # MCAP chunk decompression (lpv_mpc_av/bag/mcaprecords.py)
         "lz4>=4.3",
         "matplotlib>=3.8",
         "tqdm>=4.66",
