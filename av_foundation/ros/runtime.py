@@ -123,10 +123,9 @@ def make_executor(kind: str, context):
     return SingleThreadedExecutor(context=context)
 
 
-def _log_traceback(name: str, what: str) -> None:
+def _log_traceback(logger, what: str) -> None:
     import traceback
-    from rclpy.logging import get_logger
-    get_logger(name).error(f"{what}: {traceback.format_exc()}")
+    logger.error(f"{what}: {traceback.format_exc()}")
 
 
 def run_node(name: str, rclpy_argv, factory, *, executor="single", stop: StopFlag | None = None,
@@ -162,7 +161,8 @@ def run_node(name: str, rclpy_argv, factory, *, executor="single", stop: StopFla
             get_logger(name).error(f"bad configuration: {exc}")
             return EXIT_CONFIG
         except Exception:  # noqa: BLE001 - one clear log line and a runtime-error exit
-            _log_traceback(name, "could not start")
+            from rclpy.logging import get_logger
+            _log_traceback(get_logger(name), "could not start")
             return EXIT_RUNTIME
         if spinner is not None:
             spinner.add_node(node)
@@ -172,7 +172,6 @@ def run_node(name: str, rclpy_argv, factory, *, executor="single", stop: StopFla
         # No gc.collect() first: the node's subscriptions exist already, and messages arriving
         # during a 30-100 ms collection before the first spin can overflow their queues.
         gc.freeze()
-        clean = True
         try:
             main_loop = getattr(node, "main_loop", None)
             if main_loop is not None:
@@ -183,15 +182,14 @@ def run_node(name: str, rclpy_argv, factory, *, executor="single", stop: StopFla
         except (KeyboardInterrupt, ExternalShutdownException, *passthrough):
             raise
         except Exception:  # noqa: BLE001 - a callback raised: log it, exit with EXIT_RUNTIME
-            _log_traceback(name, "unexpected error, shutting down")
+            _log_traceback(node.get_logger(), "unexpected error, shutting down")
             node.exit_code = EXIT_RUNTIME
-            clean = False
         code = getattr(node, "exit_code", None)
         if code is None:
             code = EXIT_OK
             if stop.signal_name:
                 node.get_logger().info(f"{stop.signal_name}: shutting down")
-        if clean and code == EXIT_OK and hasattr(node, "drain"):
+        if code == EXIT_OK and hasattr(node, "drain"):
             node.drain(spinner)
         if hasattr(node, "close"):
             node.close()
