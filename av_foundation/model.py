@@ -35,12 +35,7 @@ from numpy import cos, sin
 
 from av_foundation.compiled import COMPILED, jit as _jit, vectorised  # noqa: F401
 
-# The state and input layout, defined once
-STATE_NAMES = ("Vx", "Vy", "psi", "psidot", "X", "Y")  # x: body velocities, yaw, yaw rate, CG position
-INPUT_NAMES = ("delta", "a")                            # u: front steering angle, acceleration command
-VX, VY, PSI, YAW_RATE, X, Y = range(6)
-STEER, ACCEL = range(2)
-N_STATES, N_INPUTS = len(STATE_NAMES), len(INPUT_NAMES)
+from av_foundation.layout import INPUT_NAMES, N_INPUTS, N_STATES, STATE_NAMES  # noqa: F401  (re-exported)
 
 def params_tuple(p) -> tuple:
     """``P = (m, Iz, Cf, Cr, lf, lr, mu g)`` of a :class:`av_foundation.params.VehicleParams`."""

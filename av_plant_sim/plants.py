@@ -168,9 +168,8 @@ class BicyclePlant(OdePlant):
         return d * math.sin(self.c * math.atan(ba - self.e * (ba - math.atan(ba))))
 
     def tyre_forces(self, vx, vy, r, delta):
+        """Pacejka tyre forces (the linear tyres are the model's own: :func:`av_foundation.model.rhs`)."""
         p = self.vehicle
-        if self.tyres == "linear":
-            return (p.cornering_front * (delta - (vy + p.lf * r) / vx), -p.cornering_rear * (vy - p.lr * r) / vx)
         return (self.pacejka(delta - (vy + p.lf * r) / vx, self.b_front, self.d_front),
                 self.pacejka(-(vy - p.lr * r) / vx, self.b_rear, self.d_rear))
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 
 from av_foundation.params import CONTROLLERS, ParameterError
-from av_foundation.ros.params import EXIT_RUN_FAILED
+from av_foundation.exit_codes import EXIT_RUN_FAILED
 from lpv_mpc_av.sim_cli import add_config_arguments, add_plant_arguments, build_config, build_plant
 from av_foundation.references import ReferenceError, make_reference
 

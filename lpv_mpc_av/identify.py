@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from av_foundation.model import STATE_NAMES, rk4_step
+from av_foundation.layout import STATE_NAMES
+from av_foundation.model import rk4_step
 from av_foundation.params import ParameterError, VehicleParams
 
 FIT_STATES = (1, 3)            # Vy, yaw rate: the states the tyre and inertia parameters drive

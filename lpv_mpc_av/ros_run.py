@@ -373,11 +373,25 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         "joint_state; see docs/commands.md)")
 
 
+def check_args(args) -> None:
+    """ParameterError for a value `lpv-mpc run` cannot start with (before any process starts)."""
+    import math
+    from lpv_mpc_av.sim_cli import check_duration
+    check_duration(args.duration)
+    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
+        raise P.ParameterError(f"--domain-id must be a ROS domain in 0..232, got {args.domain_id}")
+    for name in ("timeout", "start_timeout"):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise P.ParameterError(f"--{name.replace('_', '-')} must be a positive number of seconds, got {v}")
+
+
 def run(args) -> int:
     """Exit status: 0 completed, 3 the run failed (diverged / left the model's domain), 1 incomplete
     or a node error, 2 bad configuration."""
     from lpv_mpc_av.sim_cli import build_config, build_plant
     try:
+        check_args(args)
         cfg, _preset = build_config(args, args.controller)
         _plant, cfg, _vehicle = build_plant(args, cfg)
         r = run_closed_loop(args.scenario, cfg, args.mode, args.duration, args.out, args.bag,

@@ -11,7 +11,7 @@ import sys
 
 import numpy as np
 
-from av_foundation.ros.params import EXIT_RUN_FAILED
+from av_foundation.exit_codes import EXIT_RUN_FAILED
 from av_foundation.params import (CONTROLLERS, DISCRETISATIONS, THESIS_WEIGHTS, ParameterError,
                                default_controller_config, load_weights, thesis_preset)
 from lpv_mpc_av.sim import STEP_CLASSES

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from av_foundation.layout import STATE_NAMES
 from av_foundation.msg_math import NS_PER_S
 from av_foundation.params import ControllerConfig
 from lpv_mpc_controller.delay import DelayCompensator
@@ -43,7 +44,6 @@ from av_foundation.waypoints import EXTRAPOLATED, IN_PAST, STARTS_LATER, TIMED, 
 from lpv_mpc_controller.horizon import horizon_reference, speed_and_yaw_rate_max
 
 OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
-STATE_NAMES = ("Vx", "Vy", "psi", "psidot", "X", "Y")
 PSI_MAX = 1e6  # |psi| [rad] beyond which a heading has lost its precision (1e6 rad: 160,000 turns)
 REFUSED = "refused"  # Command.counts key of safe commands (refused inputs)
 # the rows whose disturbance is estimated: Vx' and yaw rate'. Vy' is not: a lateral-velocity

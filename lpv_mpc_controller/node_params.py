@@ -10,16 +10,13 @@ from dataclasses import dataclass
 from rcl_interfaces.msg import SetParametersResult
 
 from av_foundation.ros.commands import command_type_spec
-from av_foundation.ros.params import ConfigError, Spec, controller_config, controller_specs, weights_from_parameters
-
-LOCKSTEP, REALTIME = "lockstep", "realtime"
-MODES = (REALTIME, LOCKSTEP)
+from av_foundation.ros.params import (FRAME_ID, LOCKSTEP, MODE, MODES, REALTIME, ConfigError, Spec,  # noqa: F401
+                                      controller_config, controller_specs, weights_from_parameters)
 
 
 def node_specs() -> list[Spec]:
     return [
-        Spec("mode", REALTIME, "realtime (timer at 1/ts, node clock) | lockstep (one step per state, "
-             "simulated time: the node sets use_sim_time)", read_only=True, choices=MODES),
+        MODE,
         Spec("state_timeout", 0.5, "realtime, after the first command: a state older than this [s, node clock] gets "
              "the safe command", 1e-3, 3600.0),
         Spec("lockstep_wait", 5.0, "lockstep: wall seconds, from the FIRST receive of a state, to wait for a "
@@ -34,7 +31,7 @@ def node_specs() -> list[Spec]:
         Spec("diagnostic_period", 1.0, "node-clock seconds between /diagnostics statuses (also sent at once "
              "on every level change)", 0.05, 3600.0),
         Spec("summary_json", "", "write the run's diagnostic counters here on shutdown ('' = no)", read_only=True),
-        Spec("frame_id", "", "frame of the predicted path ('' = the reference path's frame)", read_only=True),
+        FRAME_ID,
         Spec("path_frame", "", "required frame_id of reference/path ('' = accept the path's frame)",
              read_only=True),
         Spec("state_frame", "", "required header.frame_id of vehicle/state ('' = the reference path's frame); "

@@ -195,10 +195,7 @@ def vehicle_from_file(path=None) -> VehicleParams:
 
 def _plant_file_params(path: pathlib.Path) -> dict:
     """The plant parameters of a YAML file: ``plant: ros__parameters: {...}`` or a flat mapping."""
-    try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ParameterError(f"cannot read plant parameter file {path}: {exc}") from None
+    data = _read_yaml(path, "plant parameter file")  # binary, non-UTF-8, deeply nested: one clear error
     if isinstance(data, dict) and any(isinstance(v, dict) and "ros__parameters" in v for v in data.values()):
         data = load_ros_params(path, "plant")
     if not isinstance(data, dict):

@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from av_foundation.layout import INPUT_NAMES, STATE_NAMES
+
 from .checks import ParameterError, _check_range, _check_ranges, _number_list, _short
 
 
@@ -84,8 +86,8 @@ class Constraints:
             raise ParameterError(f"domain_vx_max ({self.domain_vx_max}) must be above vx_min ({self.vx_min})")
 
 
-Q_NAMES = ("Vx", "Vy", "psi", "psidot", "X", "Y")
-R_NAMES = ("delta", "a")
+Q_NAMES = STATE_NAMES  # one weight per state and input, in the model's order
+R_NAMES = INPUT_NAMES
 WEIGHT_MAX = 1e6
 
 
@@ -167,14 +169,14 @@ class MPCSettings:
     """Horizon, sampling time and solver settings shared by every formulation."""
     ts: float = 0.05
     horizon: int = 30           # the shipped default (config/controller.yaml), chosen by measurement:
-    control_horizon: int = 15   # see README "Choosing the default horizon"; the thesis used 10 / 10
+    control_horizon: int = 15   # see docs/measurements.md (horizon study); the thesis used 10 / 10
     slack_weight: float = 1e5
     osqp_scaling: int = 0
     eps_abs: float = 1e-4
     eps_rel: float = 1e-4
     max_iter: int = 1500        # 1.5x the most any converging QP of the scenarios needed (1024): see docs/bad_input.md
     osqp_check_termination: int = 8  # OSQP's default is 25; 8 measured fastest (bench/osqp_termination.py)
-    osqp_rho: float = 0.005     # OSQP's default is 0.1; 0.005 with the cap measured best (README "The step's tail")
+    osqp_rho: float = 0.005     # OSQP's default is 0.1; 0.005 with the cap measured best (docs/performance.md, "The step's tail")
     osqp_adaptive_rho_interval: int = 25
     osqp_rho_cap: int = 1
     nmpc_tol: float = 1e-4

@@ -32,10 +32,7 @@ import signal
 import sys
 import threading
 
-EXIT_OK = 0
-EXIT_RUNTIME = 1
-EXIT_CONFIG = 2
-EXIT_RUN_FAILED = 3  # the run failed: the plant diverged or left the model's domain (the log says why)
+from av_foundation.exit_codes import EXIT_CONFIG, EXIT_OK, EXIT_RUN_FAILED, EXIT_RUNTIME  # noqa: F401,E402
 
 EXECUTORS = ("single", "multi", "events")
 
