@@ -27,7 +27,7 @@ PACKAGES = ("av_foundation", "av_plant_sim", "reference_publisher", "lpv_mpc_con
 # a file that imports this module (any spelling) may define kernels
 MARKER = re.compile(r"^\s*(?:from\s+av_foundation\.compiled\s+import\b|import\s+av_foundation\.compiled\b|"
                     r"from\s+av_foundation\s+import\s+(?:\(\s*)?(?:[\w\s,]*,\s*)?compiled\b)", re.M)
-KEEP_CACHES = 4  # digest directories kept (the newest); older ones are removed
+UNUSED_DAYS = 7.0  # a digest directory no process has used for this long is removed
 
 try:  # pragma: no cover - which branch runs depends on the machine
     if os.environ.get("LPV_MPC_KERNELS", "numba") == "numpy":
@@ -153,18 +153,24 @@ def _cache_root() -> pathlib.Path:
 
 
 def _prepare_cache() -> str | None:
-    """The digest directory for this source tree (created), older ones pruned; None if the root
-    cannot be written (then kernels compile in memory)."""
+    """The digest directory for this source tree (created, its use stamped); directories of other
+    source trees unused for :data:`UNUSED_DAYS` are removed (never one in use: several checkouts or
+    versions may share the root, and a process may be compiling into any of them). None if the
+    root cannot be written (then kernels compile in memory)."""
+    import time
     root = _cache_root()
     path = root / source_digest()
     try:
         path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".writable"
-        probe.touch()
-        others = sorted((p for p in root.iterdir() if p.is_dir() and p != path),
-                        key=lambda p: p.stat().st_mtime, reverse=True)
-        for old in others[KEEP_CACHES - 1:]:
-            shutil.rmtree(old, ignore_errors=True)
+        (path / ".used").touch()
+        cutoff = time.time() - UNUSED_DAYS * 86400.0
+        for other in root.iterdir():
+            stamp = other / ".used"
+            try:
+                if other != path and other.is_dir() and stamp.stat().st_mtime < cutoff:
+                    shutil.rmtree(other, ignore_errors=True)
+            except OSError:  # no stamp (being created) or removed meanwhile: leave it
+                continue
     except OSError:
         return None
     return str(path)
