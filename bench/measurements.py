@@ -73,7 +73,7 @@ def run(argv: list[str]) -> dict:
         log = io.StringIO()
         with contextlib.redirect_stdout(log):
             code = cli.main(argv + ["--out", str(out)])
-        if code != 0:
+        if code not in (0, 3):  # 3: the run failed (diverged), its figures are data
             raise SystemExit(f"bench/measurements.py: lpv-mpc {shlex.join(argv)} exited {code}:\n{log.getvalue()}")
         return json.loads((out / "metrics.json").read_text())
 

@@ -8,7 +8,7 @@ run records and what a bag must hold; the recorder's ``RECORD_LATCHED``), the la
 arguments (:data:`lpv_mpc_av.launch_spec.LAUNCH_ARGUMENTS`) and each node's declared parameters
 (:func:`av_plant_sim.node.specs`, :func:`reference_publisher.node.specs`,
 :func:`av_foundation.ros.params.controller_specs` and the controller node's own
-:func:`lpv_mpc_controller.node.node_specs`). ``test/test_docs.py`` runs the check. The blocks are
+:func:`lpv_mpc_controller.node_params.node_specs`). ``test/test_docs.py`` runs the check. The blocks are
 delimited as :mod:`lpv_mpc_av.tools.doc_blocks` describes.
 """
 from __future__ import annotations
@@ -41,15 +41,20 @@ def _value(v) -> str:
     return str(v)
 
 
+def _qos(q) -> str:
+    if q is None:
+        return "-"
+    return (f"{'reliable' if q.reliable else 'best effort'}, depth {q.depth}"
+            + (", transient local (latched)" if q.latched else ""))
+
+
 def topics_table() -> str:
     from av_foundation.ros import topics as T
-    from lpv_mpc_av.bag.recorder_node import RECORD_LATCHED
-    latched = set(T.LATCHED) | set(RECORD_LATCHED)
-    lines = ["| topic | type | durability | recorded by default | required in a run bag |",
+    lines = ["| topic | type | the package's publisher offers | its subscriber requests | recorded by default |",
              "|---|---|---|---|---|"]
     for name, typ in T.TOPIC_TYPES.items():
-        lines.append(f"| `{name}` | `{typ}` | {'transient local (latched)' if name in latched else 'volatile'} | "
-                     f"{'yes' if name in T.DEFAULT_TOPICS else 'no'} | {'yes' if name in T.REQUIRED_TOPICS else 'no'} |")
+        lines.append(f"| `{name}` | `{typ}` | {_qos(T.OFFERED.get(name))} | {_qos(T.REQUESTED.get(name))} | "
+                     f"{'yes' if name in T.DEFAULT_TOPICS else 'no'} |")
     return "\n".join(lines)
 
 
@@ -74,13 +79,13 @@ def parameter_table(specs) -> str:
 
 def node_parameters() -> dict[str, list]:
     """Node -> its declared parameters (Spec lists), as the nodes declare them."""
-    from av_foundation.ros.params import controller_specs
+    from av_foundation.ros.params import EXECUTOR, controller_specs
     from av_plant_sim import node as plant_node
-    from lpv_mpc_controller import node as controller_node
+    from lpv_mpc_controller import node_params as controller_node
     from reference_publisher import node as reference_node
-    return {"plant": plant_node.specs(), "reference": reference_node.specs(),
+    return {"plant": plant_node.specs() + [EXECUTOR], "reference": reference_node.specs() + [EXECUTOR],
             "controller (MPC, constraints, vehicle, paths: config/controller.yaml)": controller_specs(),
-            "controller (node)": controller_node.node_specs()}
+            "controller (node)": controller_node.node_specs() + [EXECUTOR]}
 
 
 def nodes_summary(params: dict[str, list]) -> str:
