@@ -30,7 +30,7 @@ DATA_FILES := $(wildcard resource/* config/*.yaml config/*.xml config/weights/*.
 $(STAMP): setup.py setup.cfg requirements-ros.txt package.xml $(DATA_FILES)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[ros,test,dask]'
+	$(BIN)/python -m pip install -q -e '.[ros,test,lint,dask]'
 	$(BIN)/python -c "import setuptools" 2>/dev/null || $(BIN)/python -m pip install -q setuptools
 	PYTHONWARNINGS=ignore $(BIN)/python setup.py -q install_data --install-dir=$(CURDIR)/$(VENV)
 	$(BIN)/python -m lpv_mpc_av.tools.build_interfaces $(CURDIR)/$(VENV)

@@ -77,8 +77,9 @@ setup(
         "dask": ["dask[distributed]>=2024.1"],
         # colcon from PyPI: test/test_colcon.py builds the package the ROS way
         "test": ["pytest>=8", "pytest-timeout>=2.3", "pytest-xdist>=3.5", "hypothesis>=6.100",
-                 "colcon-common-extensions>=0.3",
-                 "ruff>=0.6", "import-linter>=2.1"],  # the linter and the layers contract (test_architecture.py)
+                 "colcon-common-extensions>=0.3"],
+        # the linter and the layers contract (test/test_architecture.py; `make test` installs them)
+        "lint": ["ruff>=0.6", "import-linter>=2.1"],
     },
     zip_safe=True,
     maintainer="lpv_mpc_av maintainers",

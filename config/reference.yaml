@@ -9,4 +9,4 @@
     window: 4.0          # length of each streamed /reference/path window [s]
     rate: 10.0           # windows per second on the node clock (simulated time in lock-step)
     start_time_ns: 0     # node-clock time of the scenario start; 0 = from vehicle/start (the plant's)
-    frame_id: map
+    frame_id: ""          # frame of the published paths; '' = map (the node follows no other path)

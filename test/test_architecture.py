@@ -15,8 +15,8 @@ MAX_NODE_LINES = {"lpv_mpc_controller/node.py": 350}
 
 def _tool(name):
     path = shutil.which(name, path=str(pathlib.Path(sys.executable).parent))
-    if path is None:
-        pytest.fail(f"{name} is not installed in this environment (it is a test extra: pip install -e '.[test]')")
+    if path is None:  # `make test` installs the extra; a ROS install's colcon test may not have it
+        pytest.skip(f"{name} is not installed in this environment (the lint extra: pip install -e '.[lint]')")
     return path
 
 

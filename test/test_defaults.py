@@ -226,7 +226,7 @@ def test_a_changed_value_is_reported(tmp_path, name, old, new, named):
 @pytest.mark.jazzy
 @pytest.mark.parametrize("name, old, new, named", [
     ("reference.yaml", "    window: 4.0 ", "    window: 4.5 ", "window"),
-    ("reference.yaml", "    frame_id: map\n", "    frame_id: map\n    history: 0.3\n", "history"),
+    ("reference.yaml", "    rate: 10.0 ", "    history: 0.3\n    rate: 10.0 ", "history"),
     ("plant.yaml", "    plant_params: \"\" ", "    plant_params: \"2\" ", "plant_params"),
     ("controller.yaml", "    command_type: joint_state\n", "    command_type: joint_state\n    mode: lockstep\n",
      "mode"),

@@ -18,8 +18,8 @@ import xml.etree.ElementTree as ET
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-SOURCES = ("av_plant_sim", "reference_publisher", "lpv_mpc_controller", "lpv_mpc_av", "launch")
-OWN = {"av_plant_sim", "reference_publisher", "lpv_mpc_controller", "lpv_mpc_av"}
+SOURCES = ("av_foundation", "av_plant_sim", "reference_publisher", "lpv_mpc_controller", "lpv_mpc_av", "launch")
+OWN = {"av_foundation", "av_plant_sim", "reference_publisher", "lpv_mpc_controller", "lpv_mpc_av"}
 
 # PyPI distribution -> rosdep key (checked in rosdep/python.yaml at the snapshot's commit)
 PYPI_KEY = {
