@@ -60,6 +60,9 @@ setup(
         "numpy>=1.26",
         "scipy>=1.11",
         "osqp>=1.0,<2",  # lpv_mpc_controller/mpc.py calls OSQP 1.x's compiled solver object (test_osqp_api.py)
+        # the dense active-set QP solver of qp_solver: daqp (lpv_mpc_controller/qp_daqp.py); 0.8.1 is the
+        # first release with daqp.Model (a set-up workspace updated in place, its working set kept)
+        "daqp>=0.8.1",
         "numba>=0.59",  # compiled condensing / QP assembly (lpv_mpc_controller/kernels.py)
         "PyYAML>=6.0",
         "rosbags>=0.10",

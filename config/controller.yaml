@@ -10,6 +10,7 @@
     horizon: 30               # prediction horizon Np [steps] (read-only); 1.5 s preview, see README
     control_horizon: 15       # control horizon Nc [steps] (read-only)
     discretisation: euler     # prediction over one step: euler (thesis) | rk4 | zoh (exact); docs/prediction.md (read-only)
+    qp_solver: osqp           # osqp (ADMM, to eps_abs) | daqp (dense active set, exact); docs/measurements.md (read-only)
     # cost weights: the robust PSO optimum (config/weights/robust.yaml, docs/tuning.md), tuned on an
     # ensemble of plants this model does not describe (CommonRoad cars, other mass and tyres, a
     # steering servo and delay): no chatter and within 0.5 m on every CommonRoad car with this SUV

@@ -12,7 +12,7 @@ import sys
 import numpy as np
 
 from av_foundation.exit_codes import EXIT_RUN_FAILED
-from av_foundation.params import (CONTROLLERS, DISCRETISATIONS, THESIS_WEIGHTS, ParameterError,
+from av_foundation.params import (CONTROLLERS, DISCRETISATIONS, QP_SOLVERS, THESIS_WEIGHTS, ParameterError,
                                default_controller_config, load_weights, thesis_preset)
 from lpv_mpc_av.sim import STEP_CLASSES
 from av_foundation.references import ReferenceError, make_reference
@@ -38,6 +38,9 @@ def add_config_arguments(p):
     p.add_argument("--discretisation", choices=DISCRETISATIONS, default=None,
                    help="prediction over one step: euler (the thesis's), rk4, zoh (exact); default: the "
                         "preset's (thesis: euler; default: config/controller.yaml)")
+    p.add_argument("--qp-solver", choices=QP_SOLVERS, default=None,
+                   help="QP solver: osqp (ADMM, the default) or daqp (dense active set, exact optimum); "
+                        "default: config/controller.yaml's qp_solver")
     p.add_argument("--servo-tau", type=float, default=None,
                    help="steering-servo time constant the controller's prediction assumes [s] (default 0: none; docs/robust.md)")
     p.add_argument("--disturbance-gain", type=float, default=None,
@@ -96,7 +99,7 @@ def build_config(args, controller: str):
         kw["actuation_delay"] = args.actuation_delay
     if getattr(args, "discretisation", None) is not None:
         kw["discretisation"] = args.discretisation
-    for name in ("servo_tau", "disturbance_gain"):
+    for name in ("servo_tau", "disturbance_gain", "qp_solver"):
         if getattr(args, name, None) is not None:
             kw[name] = getattr(args, name)
     if kw:

@@ -10,7 +10,7 @@ do the same arithmetic in two compiled calls per QP:
 - :func:`assemble` (the model given: ``nmpc`` after its rollout): free response and sensitivity
   of the prediction to the scaled increments w = du / du_max, Hessian 2 G'QG + 2R, gradient, the
   prediction-dependent constraint rows and bounds, the warm start, and the gather into OSQP's
-  CSC value arrays;
+  CSC value arrays (for a dense solver also the dense Hessian and rows: workspace ``P``, ``Ad``);
 - :func:`finish`: increments, input plan, predicted states and slacks from the QP solution.
 
 Where each row family lives, and each soft family's row and bound, come from the QP layout
@@ -33,9 +33,9 @@ from av_foundation.compiled import COMPILED, jit as _jit
 from lpv_mpc_controller.model_kernels import _lpv_model, ltv_model
 from lpv_mpc_controller.qp_layout import (LIM_DELTA_MAX, LIM_TS, LIM_VY_RATIO, N_SOFT, ROW_DELTA, ROW_SOFT,
                                           SOFT_LOWER, soft_bounds, soft_coefficients)
-from lpv_mpc_controller.workspace import (F_A, F_AX, F_B, F_CVEC, F_DIST, F_DSCALE, F_GS, F_L, F_LIM, F_PX, F_Q,
-                                          F_Q2, F_R2, F_SERVO, F_SUAP, F_U, F_XF, F_Z0, I_APOS, I_HOLD, I_NCOLS,
-                                          I_ROWS, D_N, SV_ALPHA, SV_BETA, SV_ON, SV_POW, SV_S0, dims, foff, ioff)
+from lpv_mpc_controller.workspace import (D_DENSE, F_A, F_AD, F_AX, F_B, F_CVEC, F_DIST, F_DSCALE, F_GS, F_L,
+                                          F_LIM, F_P, F_PX, F_Q, F_Q2, F_R2, F_SERVO, F_SUAP, F_U, F_XF, F_Z0,
+                                          I_APOS, I_HOLD, I_NCOLS, I_ROWS, D_N, SV_ALPHA, SV_BETA, SV_ON, SV_POW, SV_S0, dims, foff, ioff)
 
 # one decision for the model and the kernels (numba present, LPV_MPC_KERNELS not "numpy")
 AVAILABLE = COMPILED
@@ -154,6 +154,15 @@ def _assemble(ws, wi, x0, u_prev, ref, warm, shift_warm):
                 Px[base + c] += h0 * g0[c] + h1 * g1[c] + h2 * g2[c] + h3 * g3[c] + h4 * g4[c] + h5 * g5[c]
     for a in range(nd):
         Px[a * (a + 1) // 2 + a] += r2[a]
+    dense = wi[D_DENSE] != 0  # a dense solver (qp_daqp): the symmetric w block and the rows in P, Ad
+    H = ws[o[F_P]:o[F_P + 1]].reshape((nz, nz))
+    Ad = ws[o[F_AD]:o[F_AD + 1]].reshape((m - nd, nz))
+    if dense:
+        for a in range(nd):
+            base = a * (a + 1) // 2
+            for c in range(a + 1):
+                H[a, c] = Px[base + c]
+                H[c, a] = Px[base + c]
     # the soft families' rows (qp_layout.SOFT: soft_coefficients of the predicted Vx, Vy, Vx') and
     # bounds (soft_bounds, on each family's side), written straight into OSQP's values (the box,
     # steering and slack entries are constant)
@@ -170,6 +179,9 @@ def _assemble(ws, wi, x0, u_prev, ref, warm, shift_warm):
             coef = soft_coefficients(gvx, Gs[i, 1, a], dg, ratio)
             for k in range(N_SOFT):
                 Ax[apos[k, i, a]] = coef[k]
+            if dense:
+                for k in range(N_SOFT):
+                    Ad[rows[ROW_SOFT + k] - nd + i, a] = coef[k]
         vx = xf[i + 1, 0]
         bound = soft_bounds(vx, xf[i + 1, 1], (vx - xf[i, 0]) * its, lim)
         for k in range(N_SOFT):

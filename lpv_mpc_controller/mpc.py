@@ -35,9 +35,10 @@ from av_foundation.params import ControllerConfig
 from lpv_mpc_controller import kernels, model_kernels
 from lpv_mpc_controller.formulations import formulation
 from lpv_mpc_controller.mpc_numpy import NumpyReference
+from lpv_mpc_controller.qp_daqp import DaqpSolver
 from lpv_mpc_controller.qp_layout import SLACKS, QPLayout, limits_vector
 from lpv_mpc_controller.qp_solver import BUDGET, CONVERGED, FALLBACK, SOLVED, STATUS_CLASSES, OsqpSolver, QPResult
-from lpv_mpc_controller.workspace import SV_ALPHA, SV_BETA, SV_ON, SV_POW, SV_S0, Workspace
+from lpv_mpc_controller.workspace import D_DENSE, SV_ALPHA, SV_BETA, SV_ON, SV_POW, SV_S0, Workspace
 
 
 @dataclass(slots=True)
@@ -166,9 +167,16 @@ class MPC(NumpyReference):
         P = L.hessian(self.P)
         self.Ax[:] = self.Mt.ravel()[L.A_idx]  # constant entries; the rest is written at every step
         L.initial_bounds(self.l, self.u)
-        self._qp = OsqpSolver(self.cfg.mpc, self.budget_s, L.slack_cols)
-        self._qp.setup(P, self.q, A, self.l, self.u, self.Px, self.Ax, self._z0)
-        self.solver = self._qp.solver  # the osqp.OSQP instance
+        self.dense = self.cfg.mpc.qp_solver == "daqp"  # the QP's dense form (workspace P, Ad) for DAQP
+        if self.dense:
+            ws.dims[D_DENSE] = 1
+            ws.Ad[:] = self.Mt[:, nd:].T  # the constant entries (steering rows, slack signs)
+            self._qp = DaqpSolver(self.cfg.mpc, self.budget_s, L.slack_cols)
+            self._qp.setup(self.P, self.q, ws.Ad, self.l, self.u, self._z0)
+        else:
+            self._qp = OsqpSolver(self.cfg.mpc, self.budget_s, L.slack_cols)
+            self._qp.setup(P, self.q, A, self.l, self.u, self.Px, self.Ax, self._z0)
+        self.solver = self._qp.solver  # the osqp.OSQP or daqp.Model instance
         self._no_prev = (np.zeros((N + 1, 6)), np.zeros((N, 2)))
         self._xs = np.empty((N + 1, 6))  # nmpc's rollout between re-linearisations
         self._sched_in = (np.zeros(2), np.zeros((N, 2)))  # MPC._lpv_model: servo_schedule's output

@@ -282,6 +282,8 @@ class NumpyReference:
         z0[:nd] = warm_du.ravel() / self.dscale
         np.take(P.ravel(), self.P_idx, out=self.Px)
         np.take(Mt.ravel(), self.A_idx, out=self.Ax)
+        if self.dense:  # DAQP's rows after the box (qp_daqp); P is already dense
+            self.ws.Ad[:] = Mt[:, nd:].T
 
     def _finish_numpy(self, z, u_prev, out) -> bool:
         """Reference implementation of kernels.finish: the plan from z into out; False when not finite."""

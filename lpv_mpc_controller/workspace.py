@@ -18,14 +18,15 @@ from lpv_mpc_controller.qp_layout import FAMILIES, LIMITS, N_SOFT
 # Float parts, in order. Sizes in terms of N (prediction), Nc (control), nz (QP variables), m (QP
 # rows), nP / nA (stored values of P / A).
 FLOAT_PARTS = ("A", "B", "cvec", "sched_x", "sched_u", "xf", "Gs", "P", "Mt",
-               "q", "l", "u", "z0", "Px", "Ax", "vp", "lim", "dscale", "r2", "q2", "servo", "dist", "su_ap")
+               "q", "l", "u", "z0", "Px", "Ax", "vp", "lim", "dscale", "r2", "q2", "servo", "dist", "su_ap", "Ad")
 INT_PARTS = ("dims", "ncols", "hold", "P_idx", "A_idx", "apos", "rows")
 # the parts' indices, for the kernels: ws[o[F_A]:o[F_A + 1]] is A, flat
 (F_A, F_B, F_CVEC, F_SX, F_SU, F_XF, F_GS, F_P, F_MT, F_Q, F_L, F_U, F_Z0, F_PX, F_AX, F_VP, F_LIM,
- F_DSCALE, F_R2, F_Q2, F_SERVO, F_DIST, F_SUAP) = range(len(FLOAT_PARTS))
+ F_DSCALE, F_R2, F_Q2, F_SERVO, F_DIST, F_SUAP, F_AD) = range(len(FLOAT_PARTS))
 I_DIMS, I_NCOLS, I_HOLD, I_PIDX, I_AIDX, I_APOS, I_ROWS = range(len(INT_PARTS))
-DIMS = ("N", "Nc", "nz", "m", "nP", "nA")  # the header's dimensions, then the parts' offsets
-D_N, D_NC, D_NZ, D_M, D_NP, D_NA = range(len(DIMS))
+# the header's dimensions (and "dense": 1 when a dense solver reads P and Ad), then the parts' offsets
+DIMS = ("N", "Nc", "nz", "m", "nP", "nA", "dense")
+D_N, D_NC, D_NZ, D_M, D_NP, D_NA, D_DENSE = range(len(DIMS))
 F0 = len(DIMS)                     # the float parts' offsets,
 I0 = F0 + len(FLOAT_PARTS) + 1     # the int parts' offsets,
 N_HEAD = I0 + len(INT_PARTS) + 1   # all in the int workspace's header ("dims")
@@ -39,7 +40,7 @@ def float_shapes(N, Nc, nz, m, nP, nA):
     nd = 2 * Nc
     return ((N, 6, 6), (N, 6, 2), (N, 6), (N, 6), (N, 2), (N + 1, 6), (N, 6, nd), (nz, nz), (nz, m),
             (nz,), (m,), (m,), (nz,), (nP,), (nA,), (N_VP,), (len(LIMITS),), (nd,), (nd,), (N, 6),
-            (SV_POW + N,), (6,), (N, 2))
+            (SV_POW + N,), (6,), (N, 2), (m - nd, nz))
 
 
 def int_shapes(N, Nc, nP, nA):
@@ -70,6 +71,10 @@ class Workspace:
     (1 - beta alpha^(i - l)) du_l. ``dist``: the disturbance's increment per step (Ts times the
     estimated Vx', Vy', yaw rate' disturbance), added to every step's affine term. ``su_ap``:
     the scheduling inputs with the servo (the previous plan's commands, filtered from s0).
+
+    Dense solver (``dims[D_DENSE]`` = 1, :mod:`lpv_mpc_controller.qp_daqp`): the kernels also write
+    the whole symmetric Hessian into ``P`` and the constraint rows after the box (the steering and
+    soft rows, m - nd of them, row-major) into ``Ad``; the box is the solver's simple bounds.
     """
 
     def __init__(self, layout):
@@ -77,7 +82,7 @@ class Workspace:
         N, Nc, nz, m, nP, nA = L.N, L.Nc, L.nz, L.m, L.nP, L.nA
         self.f, off = self._buffer(FLOAT_PARTS, float_shapes(N, Nc, nz, m, nP, nA), np.float64)
         self.i, ioff = self._buffer(INT_PARTS, int_shapes(N, Nc, nP, nA), np.int64)
-        self.dims[:F0] = (N, Nc, nz, m, nP, nA)
+        self.dims[:F0] = (N, Nc, nz, m, nP, nA, 0)
         self.dims[F0:I0] = off
         self.dims[I0:N_HEAD] = ioff
         self.P_idx[:], self.A_idx[:] = L.P_idx, L.A_idx

@@ -20,7 +20,8 @@ import yaml
 
 from .checks import ParameterError, _short
 from .controller import (CONSTRAINT_KEYS, CONSTRAINT_RANGES, CONTROLLERS, DISCRETISATION_DOC, DISCRETISATIONS,
-                         MPC_KEYS, MPC_RANGES, ODOMETRY_TWIST, PATH_KEYS, PATH_RANGES, Q_NAMES, R_NAMES,
+                         MPC_KEYS, MPC_RANGES, ODOMETRY_TWIST, PATH_KEYS, PATH_RANGES, Q_NAMES, QP_SOLVER_DOC,
+                         QP_SOLVERS, R_NAMES,
                          THESIS_WEIGHTS, VEHICLE_KEYS, VEHICLE_RANGES, WEIGHT_MAX, Constraints, ControllerConfig,
                          MPCSettings, PathSettings, VehicleParams, Weights, controller_config_from_params,
                          thesis_preset, weights_from_params)
@@ -31,6 +32,7 @@ __all__ = [
     "CONFIG_DIRS", "CONSTRAINT_KEYS", "CONSTRAINT_RANGES", "CONTROLLERS", "COMMONROAD_MODELS", "COMMONROAD_SETS",
     "COMMONROAD_SET_NAMES", "DISCRETISATIONS", "DISCRETISATION_DOC", "MPC_KEYS", "MPC_RANGES", "ODOMETRY_TWIST",
     "PACEJKA_SURFACES", "PATH_KEYS", "PATH_RANGES", "PLANT_KEYS", "PLANT_MODELS", "PLANT_RANGES", "Q_NAMES",
+    "QP_SOLVERS", "QP_SOLVER_DOC",
     "R_NAMES", "THESIS_WEIGHTS", "VEHICLE_KEYS", "VEHICLE_RANGES", "WEIGHT_MAX", "Constraints", "ControllerConfig",
     "MPCSettings", "ParameterError", "PathSettings", "PlantConfig", "VehicleParams", "Weights", "config_dirs",
     "config_path", "controller_config_from_params", "default_controller_config", "load_ros_params",

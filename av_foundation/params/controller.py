@@ -135,6 +135,12 @@ DISCRETISATIONS = ("euler", "rk4", "zoh")
 DISCRETISATION_DOC = ("discretisation of the prediction over one step: euler (Ad = I + Ts A, the thesis's) | rk4 "
                       "(one RK4 step of the frozen model) | zoh (exact zero-order hold, matrix exponential)")
 
+# the QP solver (lpv_mpc_controller.qp_solver / qp_daqp): osqp (ADMM, to eps_abs / eps_rel) | daqp (dense
+# dual active set, exact; max_iter is its iteration cap)
+QP_SOLVERS = ("osqp", "daqp")
+QP_SOLVER_DOC = ("QP solver: osqp (ADMM, to eps_abs / eps_rel; the default) | daqp (dense dual active-set "
+                 "solver: the exact optimum; max_iter caps its iterations, time_budget its time)")
+
 MPC_RANGES = {
     "ts": (1e-3, 1.0, "sampling time Ts [s]"),
     "horizon": (1, 200, "prediction horizon Np [steps]"),
@@ -143,7 +149,7 @@ MPC_RANGES = {
     "osqp_scaling": (0, 50, "OSQP Ruiz scaling iterations (0: off; decisions are pre-scaled)"),
     "eps_abs": (1e-10, 1e-1, "OSQP absolute tolerance"),
     "eps_rel": (1e-10, 1e-1, "OSQP relative tolerance"),
-    "max_iter": (10, 1_000_000, "OSQP iteration cap"),
+    "max_iter": (10, 1_000_000, "QP solver's iteration cap (OSQP: ADMM iterations; DAQP: active-set changes)"),
     "osqp_check_termination": (1, 1000, "OSQP checks convergence every this many iterations"),
     "osqp_rho": (1e-6, 1e6, "OSQP's ADMM step size rho (initial value when adapted)"),
     "osqp_adaptive_rho_interval": (0, 10000, "OSQP adapts rho every this many iterations (0: rho fixed)"),
@@ -160,7 +166,8 @@ MPC_RANGES = {
     "disturbance_gain": (0.0, 1.0, "offset-free tracking: gain of the disturbance estimate on Vx', Vy', "
                          "yaw rate' from the one-step prediction error (0 = off, 1 = dead-beat)"),
     "time_budget": (0.0, 100.0, "real-time mode: per-step time budget as a fraction of Ts, enforced inside "
-                    "OSQP (its time_limit; 0: none); on expiry the best iterate is used"),
+                    "the QP solver (its time_limit; 0: none); on expiry OSQP's best iterate is used, with DAQP "
+                    "the shifted previous plan"),
 }
 
 
@@ -187,11 +194,14 @@ class MPCSettings:
     disturbance_gain: float = 0.0  # offset-free disturbance estimate (docs/robust.md)
     time_budget: float = 0.5  # fraction of Ts, real-time mode only
     discretisation: str = "euler"  # DISCRETISATIONS; config/controller.yaml ships the default
+    qp_solver: str = "osqp"  # QP_SOLVERS; osqp is the default golden pins (docs/measurements.md: DAQP)
 
     def __post_init__(self):
         if not isinstance(self.discretisation, str) or self.discretisation not in DISCRETISATIONS:
             raise ParameterError(f"discretisation {_short(self.discretisation)} is not one of "
                                  f"{', '.join(DISCRETISATIONS)}")
+        if not isinstance(self.qp_solver, str) or self.qp_solver not in QP_SOLVERS:
+            raise ParameterError(f"qp_solver {_short(self.qp_solver)} is not one of {', '.join(QP_SOLVERS)}")
         _check_ranges(self, MPC_RANGES)
         for name in ("horizon", "control_horizon", "max_iter", "nmpc_max_iter", "osqp_scaling",
                      "osqp_check_termination", "osqp_adaptive_rho_interval", "osqp_rho_cap"):

@@ -90,6 +90,7 @@ def controller_specs() -> list[Spec]:
         specs.append(Spec(s.name, s.default, s.description + RO_NOTE, s.lo, s.hi, True))
     specs.append(Spec("discretisation", d.mpc.discretisation, P.DISCRETISATION_DOC + RO_NOTE, read_only=True,
                       choices=P.DISCRETISATIONS))
+    specs.append(Spec("qp_solver", d.mpc.qp_solver, P.QP_SOLVER_DOC + RO_NOTE, read_only=True, choices=P.QP_SOLVERS))
     specs.append(Spec("q_diag", list(d.weights.q),
                       f"diagonal of Q ({', '.join(P.Q_NAMES)}), each in [0, {P.WEIGHT_MAX:g}]; "
                       "settable at run time"))

@@ -4,11 +4,11 @@
     python -m lpv_mpc_av.tools.readme_tables --check   # exit 1 naming every block that differs from the code
 
 Sources: the topic contract (:mod:`av_foundation.ros.topics`: ``TOPIC_TYPES``, ``LATCHED``, what a
-run records and what a bag must hold; the recorder's ``RECORD_LATCHED``), the launch file's
+run records and what a bag must hold), the launch file's
 arguments (:data:`lpv_mpc_av.launch_spec.LAUNCH_ARGUMENTS`) and each node's declared parameters
 (:func:`av_plant_sim.node.specs`, :func:`reference_publisher.node.specs`,
 :func:`av_foundation.ros.params.controller_specs` and the controller node's own
-:func:`lpv_mpc_controller.node.node_specs`). ``test/test_docs.py`` runs the check. The blocks are
+:func:`lpv_mpc_controller.node_params.node_specs`). ``test/test_docs.py`` runs the check. The blocks are
 delimited as :mod:`lpv_mpc_av.tools.doc_blocks` describes.
 """
 from __future__ import annotations
@@ -43,8 +43,7 @@ def _value(v) -> str:
 
 def topics_table() -> str:
     from av_foundation.ros import topics as T
-    from lpv_mpc_av.bag.recorder_node import RECORD_LATCHED
-    latched = set(T.LATCHED) | set(RECORD_LATCHED)
+    latched = set(T.LATCHED)  # the recorder marks the same topics latched (bag.recorder_node)
     lines = ["| topic | type | durability | recorded by default | required in a run bag |",
              "|---|---|---|---|---|"]
     for name, typ in T.TOPIC_TYPES.items():
@@ -76,7 +75,7 @@ def node_parameters() -> dict[str, list]:
     """Node -> its declared parameters (Spec lists), as the nodes declare them."""
     from av_foundation.ros.params import controller_specs
     from av_plant_sim import node as plant_node
-    from lpv_mpc_controller import node as controller_node
+    from lpv_mpc_controller import node_params as controller_node
     from reference_publisher import node as reference_node
     return {"plant": plant_node.specs(), "reference": reference_node.specs(),
             "controller (MPC, constraints, vehicle, paths: config/controller.yaml)": controller_specs(),
