@@ -179,3 +179,25 @@ def test_iteration_cap_is_a_budget_step():
         else:
             assert r.status_class == SOLVED
     assert budget > 0
+
+
+def test_qp_solver_is_a_shipped_read_only_parameter_and_a_cli_option():
+    import argparse
+
+    from av_foundation.params import QP_SOLVERS, config_path, controller_config_from_params, load_ros_params
+    from av_foundation.ros import params as RP
+    from lpv_mpc_av import sim_cli
+    spec = {s.name: s for s in RP.controller_specs()}["qp_solver"]
+    assert spec.read_only and spec.kind == "string" and spec.choices == QP_SOLVERS == ("osqp", "daqp")
+    shipped = load_ros_params(config_path("controller.yaml"), "controller")
+    assert shipped["qp_solver"] == spec.default == MPCSettings().qp_solver == "osqp"
+    assert controller_config_from_params({**shipped, "qp_solver": "daqp"}).mpc.qp_solver == "daqp"
+    p = argparse.ArgumentParser()
+    sim_cli.configure_parser(p)
+    for argv, want in (([], "osqp"), (["--qp-solver", "daqp"], "daqp"), (["--qp-solver", "osqp"], "osqp")):
+        args = p.parse_args(["--scenario", "u_shape", "--out", "x"] + argv)
+        assert sim_cli.build_config(args, "lpv")[0].mpc.qp_solver == want
+    with pytest.raises(SystemExit):
+        p.parse_args(["--scenario", "u_shape", "--out", "x", "--qp-solver", "qpoases"])
+    cfg = with_solver(thesis_preset("u_shape", "lpv"), "daqp")
+    assert type(MPC(cfg)._qp).__name__ == "DaqpSolver" and type(MPC(thesis_preset("u_shape"))._qp).__name__ == "OsqpSolver"
