@@ -184,3 +184,20 @@ def test_discretisation_parameter_reaches_the_mpc(make):
             N.ControllerNode(ctx, None, parameter_overrides=[Parameter("discretisation", value="rk45")])
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+def test_qp_solver_parameter_reaches_the_mpc(make):
+    """``qp_solver`` (config/controller.yaml, read-only) reaches the controller's MPC: daqp builds
+    the DAQP adapter; a solver not among its choices is a configuration error."""
+    pytest.importorskip("daqp")
+    from av_foundation.ros.params import ConfigError
+    node = make(qp_solver="daqp")
+    assert node.cfg.mpc.qp_solver == "daqp" and type(node.core.mpc._qp).__name__ == "DaqpSolver"
+    assert node.get_parameter("qp_solver").value == "daqp"
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "0")))
+    try:
+        with pytest.raises(ConfigError, match="qp_solver"):
+            N.ControllerNode(ctx, None, parameter_overrides=[Parameter("qp_solver", value="qpoases")])
+    finally:
+        rclpy.try_shutdown(context=ctx)
