@@ -14,8 +14,9 @@ A step: the formulation's model, the condensing and the QP assembly (one compile
 start, solve), then the plan (:func:`kernels.finish`). ``nmpc`` repeats model, assembly and solve
 along the nonlinear rollout of its plan until the plan converges.
 
-The solver is set up once; afterwards only values are updated in place (fixed sparsity). Solves
-are warm-started from the shifted previous plan. A QP that fails is counted and answered by the
+The solver (``MPCSettings.qp_solver``: OSQP, or DAQP on the QP's dense form) is set up once;
+afterwards only values are updated in place (fixed sparsity). Solves are warm-started: OSQP from
+the shifted previous plan, DAQP from the previous QP's active set. A QP that fails is counted and answered by the
 shifted previous plan (documented fallback), never by a NaN or an exception.
 
 The arithmetic around the solver runs in compiled kernels (numba) when numba is installed; the

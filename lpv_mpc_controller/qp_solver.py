@@ -6,8 +6,9 @@ caller writes them in place), :meth:`~OsqpSolver.warm_start` starts from the pri
 (or cold after :meth:`~OsqpSolver.reset`: duals zero, the solver's state as right after set-up),
 :meth:`~OsqpSolver.solve` returns a :class:`QPResult`: the solution, the solver's status string,
 its status class (:data:`STATUS_CLASSES`), whether the solution is a usable plan, iterations and
-the solver's own solve and update time. A second solver (a dense active-set solver, say) is one
-more class with these calls.
+the solver's own solve and update time. :class:`OsqpSolver` here and
+:class:`~lpv_mpc_controller.qp_daqp.DaqpSolver` (DAQP, the dense active-set solver) have these
+calls; ``MPCSettings.qp_solver`` chooses one.
 
 :class:`OsqpSolver` is OSQP (osqp >= 1.0): it talks to OSQP's compiled solver object directly
 when it is there (``ext``; the Python wrapper's ``update``/``solve`` copy data and build result

@@ -201,3 +201,16 @@ def test_qp_solver_is_a_shipped_read_only_parameter_and_a_cli_option():
         p.parse_args(["--scenario", "u_shape", "--out", "x", "--qp-solver", "qpoases"])
     cfg = with_solver(thesis_preset("u_shape", "lpv"), "daqp")
     assert type(MPC(cfg)._qp).__name__ == "DaqpSolver" and type(MPC(thesis_preset("u_shape"))._qp).__name__ == "OsqpSolver"
+
+
+def test_time_budget_is_daqps_time_limit():
+    """Real-time mode: DAQP's time_limit is the share of the step budget OSQP gets; offline none
+    (0); nmpc's setter changes it for the next QP."""
+    from lpv_mpc_controller.qp_solver import osqp_time_limit
+    cfg = with_solver(thesis_preset("u_shape", "nmpc"), "daqp")
+    rt, off = MPC(cfg, realtime=True), MPC(cfg)
+    assert rt._qp.solver.settings["time_limit"] == pytest.approx(osqp_time_limit(cfg.mpc.time_budget * cfg.mpc.ts))
+    assert off._qp.solver.settings["time_limit"] == 0.0
+    rt._qp.time_limit_setter()(1e-3)
+    assert rt._qp.solver.settings["time_limit"] == pytest.approx(1e-3)
+    assert rt._qp.solver.settings["iter_limit"] == cfg.mpc.max_iter
