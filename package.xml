@@ -14,8 +14,8 @@
   <!-- Every key exists in ros/rosdistro (checked at commit 8468e88, 2026-08-22; the key list is
        test/data/rosdistro_keys.txt, test/test_package_manifest.py checks this file against it):
        the ROS packages are released for both Jazzy and Kilted, the others are keys of
-       rosdep/python.yaml or rosdep/base.yaml. osqp, mcap, zstandard and lz4 have no rosdep key:
-       `pip install osqp mcap zstandard lz4 commonroad-vehicle-models` (docs/install.md). -->
+       rosdep/python.yaml or rosdep/base.yaml. osqp, daqp, mcap, zstandard and lz4 have no rosdep key:
+       `pip install osqp daqp mcap zstandard lz4 commonroad-vehicle-models` (docs/install.md). -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>

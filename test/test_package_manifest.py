@@ -39,7 +39,7 @@ PYPI_KEY = {
 }
 # PyPI distributions without any rosdep key (nor a python3-X / python3-X-pip spelling of one):
 # installed with pip on a ROS install, as docs/install.md says.
-PIP_ONLY = ("osqp", "mcap", "zstandard", "lz4", "commonroad-vehicle-models")
+PIP_ONLY = ("osqp", "daqp", "mcap", "zstandard", "lz4", "commonroad-vehicle-models")
 # imported module -> PyPI distribution, where the names differ or the module is ours to map
 MODULE_DIST = {"yaml": "PyYAML", "mcap_ros2": "mcap-ros2-support", "distributed": "dask",
                "vehiclemodels": "commonroad-vehicle-models",
