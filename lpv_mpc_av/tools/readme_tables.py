@@ -4,7 +4,7 @@
     python -m lpv_mpc_av.tools.readme_tables --check   # exit 1 naming every block that differs from the code
 
 Sources: the topic contract (:mod:`av_foundation.ros.topics`: ``TOPIC_TYPES``, ``LATCHED``, what a
-run records and what a bag must hold; the recorder's ``RECORD_LATCHED``), the launch file's
+run records and what a bag must hold), the launch file's
 arguments (:data:`lpv_mpc_av.launch_spec.LAUNCH_ARGUMENTS`) and each node's declared parameters
 (:func:`av_plant_sim.node.specs`, :func:`reference_publisher.node.specs`,
 :func:`av_foundation.ros.params.controller_specs` and the controller node's own
