@@ -29,7 +29,7 @@ def add_config_arguments(p):
                         "of config/controller.yaml")
     p.add_argument("--preset", choices=("auto", "thesis", "default"), default="auto",
                    help="thesis: Np = Nc = 10, Ts 0.05 s, thesis weights; default: config/controller.yaml; "
-                        "auto: thesis for ramp/parabola/u_shape, default otherwise")
+                        "auto: thesis for ramp/parabola/u_shape on the linear plant, default otherwise")
     p.add_argument("--ts", type=float, default=None, help="sampling time [s]")
     p.add_argument("--horizon", type=int, default=None, help="prediction horizon Np [steps]")
     p.add_argument("--control-horizon", type=int, default=None, help="control horizon Nc (default: = Np)")
@@ -76,11 +76,18 @@ def build_plant(args, cfg):
 
 
 def build_config(args, controller: str):
-    """ControllerConfig from the preset and the command-line overrides."""
+    """ControllerConfig from the preset and the command-line overrides. ``auto`` picks the thesis
+    preset for a thesis scenario on the controller's own linear plant only: its weights were tuned
+    for that plant, so with any other ``--plant`` it picks ``default`` and says so on stderr."""
     scenario = args.scenario
     preset = args.preset
     if preset == "auto":
         preset = "thesis" if scenario in THESIS_SCENARIOS else "default"
+        plant = getattr(args, "plant", None)
+        if preset == "thesis" and plant not in (None, "linear"):
+            preset = "default"
+            print(f"lpv-mpc sim: note: --preset auto uses the default preset on the {plant} plant (the thesis "
+                  f"weights were tuned for the linear plant; --preset thesis to use them anyway)", file=sys.stderr)
     cfg = thesis_preset(scenario, controller) if preset == "thesis" else \
         default_controller_config().replace(formulation=controller)
     mpc = cfg.mpc
