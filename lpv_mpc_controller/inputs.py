@@ -19,6 +19,7 @@ from av_foundation.ros import conv as C
 from av_foundation.ros import qos as Q
 from av_foundation.ros import topics as T
 from lpv_mpc_controller.core import ERROR, WARN
+from lpv_mpc_controller.path_following import path_key
 from lpv_mpc_controller.status import fmt_s
 
 HELD_MAX = 1000  # states kept while waiting for the first /clock (and, lock-step, for a reference)
@@ -147,6 +148,7 @@ class Inputs:
             host.faults.maybe_raise("path")
             wp = C.decode_path(raw)
             frame = C.path_frame(raw)
+            path_key(wp, frame)  # the follower's identity of the path, computed here once per message
         except C.ConversionError as exc:
             n.bad_paths += 1
             host.event(ERROR, "bad_path", f"ignored reference path: {exc}")

@@ -4,22 +4,42 @@ vehicle's projection on them. The plans themselves: :mod:`av_foundation.path_pla
 """
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 
 from av_foundation.path_plan import PathPlan, check_timed, plan_path
 from av_foundation.waypoints import INFEASIBLE_TIMED, PATH_END, UNTIMED, WaypointError, Waypoints
 
 
+def path_key(wp: Waypoints, frame: str = "") -> tuple:
+    """What makes two paths the same for the follower, computed once per Waypoints object (the
+    first call's ``frame`` stays: the node's path intake gives the message's frame): the kind, the
+    frame and a digest of the bytes of x and y, and of the stamps for a timed path only. An
+    untimed path's stamps are all equal to its header stamp, which a planner sets anew at each
+    publication (Nav2): re-stamped, the same geometry keeps its plan."""
+    key = getattr(wp, "_path_key", None)
+    if key is None:  # (not wp.kind: that validates, which is the core's to do with its limits)
+        t = np.asarray(wp.t_ns)
+        untimed = t.shape[0] > 0 and bool(np.all(t == t[0]))
+        h = hashlib.blake2b(digest_size=16)
+        for a in (wp.x, wp.y) if untimed else (wp.x, wp.y, t):
+            h.update(np.ascontiguousarray(a, dtype=float if a is not t else np.int64).tobytes())
+        key = (untimed, frame, len(wp), h.digest())
+        wp._path_key = key
+    return key
+
+
 def _same_path(a: Waypoints, b: Waypoints) -> bool:
-    return (a is b) or (len(a) == len(b) and np.array_equal(a.t_ns, b.t_ns) and np.array_equal(a.x, b.x)
-                        and np.array_equal(a.y, b.y))
+    return (a is b) or path_key(a) == path_key(b)
 
 
 class PathFollower:
     """The controller core's path follower: which paths it takes over from the time-indexed
     reference (untimed ones, timed ones failing :func:`check_timed`), their plans, the projection.
 
-    A path equal to the one in use (the same poses re-published) keeps the plan and the projection;
+    A path equal to the one in use (:func:`path_key`: the same geometry re-published, for an
+    untimed path whatever its stamps) keeps the plan and the projection;
     a different one is planned anew and the vehicle is re-projected onto it near its position and
     heading (see :meth:`PathPlan.project`)."""
 
