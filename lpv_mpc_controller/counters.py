@@ -33,7 +33,8 @@ class Counters:
     safe: int = _status("steps answered with the safe command")
     fallback: int = _status("steps whose QP did not solve (the shifted previous plan)")
     qp_failures: int = _status("the MPC's running count of failed QPs")
-    deadline_misses: int = _status("realtime: steps that ended after their period, ticks that never ran")
+    deadline_misses: int = _status("realtime: due ticks passed without a tick, node clock (a step started "
+                                   "more than a period late), from the first command on")
     out_of_order: int = _status("states older than the latest: dropped")
     future_states: int = _status("states too far ahead of the node clock: refused")
     duplicates: int = _status("states with the latest stamp again (realtime, or not waiting)")
@@ -61,9 +62,9 @@ class Counters:
         else:
             self.error += 1
 
-    def count_step(self, cmd, qp_failures: int, missed: bool) -> None:
-        """A step answered with the Command ``cmd``; ``qp_failures``: the MPC's running count;
-        ``missed``: it ended after its deadline."""
+    def count_step(self, cmd, qp_failures: int) -> None:
+        """A step answered with the Command ``cmd``; ``qp_failures``: the MPC's running count
+        (deadline misses are the real-time policy's to count, per tick)."""
         self.steps += 1
         self.count_level(cmd.level)
         if cmd.safe:
@@ -71,8 +72,6 @@ class Counters:
         if cmd.result is not None and not cmd.result.solved:
             self.fallback += 1
         self.qp_failures = qp_failures
-        if missed:
-            self.deadline_misses += 1
 
     def status_values(self) -> dict:
         """The counters /diagnostics carries, by name."""

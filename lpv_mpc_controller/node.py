@@ -13,8 +13,8 @@ level changes). docs/controller_node.md has the full contract.
 
 Modes (parameter ``mode``, read-only, default ``realtime``):
 - ``realtime`` (:mod:`lpv_mpc_controller.realtime`): a timer at 1/Ts computes from the latest
-  state and path; a step that ends after its period is a deadline miss; a state older than
-  ``state_timeout`` gets the safe command.
+  state and path; a tick that starts more than a period late on the node clock is a deadline
+  miss; a state older than ``state_timeout`` gets the safe command.
 - ``lockstep`` (:mod:`lpv_mpc_controller.lockstep`): one step per state (simulated time,
   ``use_sim_time`` set by the node): the command for the state stamped t_k is computed as soon as
   that state AND a reference window covering its horizon (:func:`lpv_mpc_controller.horizon.covers`)
@@ -271,9 +271,10 @@ class ControllerNode(rclpy.node.Node):
             self.internal_error("wall timer", exc)
 
     # -------------------------------------------------------------- the step
-    def step(self, s: StateIn, deadline=None, forced: str | None = None, path=None) -> bool:
-        """Compute and publish the command for ``s``. Before the first command, a result that is
-        the safe command is not published (the core is restored to its checkpoint) and False returned."""
+    def step(self, s: StateIn, late: bool = False, forced: str | None = None, path=None) -> bool:
+        """Compute and publish the command for ``s`` (``late``: its tick started more than a period
+        late). Before the first command, a result that is the safe command is not published (the
+        core is restored to its checkpoint) and False returned."""
         t_start = time.perf_counter()
         now_ns = self.get_clock().now().nanoseconds
         started = self.last_cmd is not None
@@ -296,12 +297,12 @@ class ControllerNode(rclpy.node.Node):
             self.get_logger().info(f"first command, for the state stamped {fmt_s(s.t_ns)}")
         self.last_cmd, self.last_used = msg, s.t_ns
         try:
-            self._after_step(s, cmd, t_end - t_start, t_end, pub_ns, deadline)
+            self._after_step(s, cmd, t_end - t_start, t_end, pub_ns, late)
         except Exception as exc:  # noqa: BLE001 - reporting must not kill the node either
             self.internal_error("step reporting", exc)
         return True
 
-    def _after_step(self, s, cmd, step_s, t_end, pub_ns, deadline):
+    def _after_step(self, s, cmd, step_s, t_end, pub_ns, missed):
         res = cmd.result
         # the predicted path is built only when someone listens (the recorder does, RViz would)
         if res is not None and self.p.publish_prediction and self.pred_pub.get_subscription_count() > 0:
@@ -310,8 +311,7 @@ class ControllerNode(rclpy.node.Node):
             self.pred_pub.publish(C.encode_path(tp, res.x_pred[:, 4], res.x_pred[:, 5], res.x_pred[:, 2],
                                                 frame, header_ns=s.t_ns))
         n = self.counters
-        missed = deadline is not None and t_end > deadline
-        n.count_step(cmd, self.core.mpc.qp_failures, missed)
+        n.count_step(cmd, self.core.mpc.qp_failures)
         receive_ms = (t_end - s.t_first) * 1e3
         self.figures.record(self.policy.latency_ms(s, receive_ms, pub_ns), step_s * 1e3,
                             res.qp_solve_s * 1e3 if res is not None else None, cmd.safe)
@@ -325,6 +325,7 @@ class ControllerNode(rclpy.node.Node):
     # -------------------------------------------------------------- shutdown
     def summary(self) -> dict:
         return {**summary(self.counters, self.figures), "mode": self.mode, "formulation": self.cfg.formulation,
+                "time_budget_ms": self.core.mpc.budget_s * 1e3,
                 "q_diag": list(self.weights.q), "r_diag": list(self.weights.r)}
 
     def close(self):

@@ -1,9 +1,19 @@
 """Real-time mode: a timer at 1/Ts (node clock) computes from the latest accepted state and path.
 
-A step that ends after its period is a deadline miss (so is a tick that never ran because the
-previous step overran); after the first command a state older than ``state_timeout`` gets the
-safe command; a state older than the tick is predicted to it by the core with the commands
-already sent (ControllerCore.compute's ``now_ns``).
+Everything measured against the period uses the node clock (wall time, or ``/clock`` under
+use_sim_time), so simulated time at any real-time factor gives the counters real time would:
+
+- deadline miss: the control timer's ticks are due at T_0 + k Ts on the node clock (T_0: the
+  first tick after the first command). A tick that starts at node time ``now`` more than a period
+  after it was due (the previous step overran, the executor or the clock source was late) is one
+  miss for every due time it passed without a tick: ``steps + deadline_misses`` is the number of
+  periods of node time since the first command. Before the first command nothing is counted.
+- staleness: after the first command a state older than ``state_timeout`` on the node clock gets
+  the safe command; a state older than the tick is predicted to it by the core with the commands
+  already sent (ControllerCore.compute's ``now_ns``).
+- the solver's time budget (``time_budget`` x Ts) is wall-clock time (what the CPU has): under
+  use_sim_time it is scaled by the wall seconds a node-clock second lasts (1 / real-time factor,
+  measured between ticks and smoothed, :class:`ClockRate`), never below the real-time budget.
 """
 from __future__ import annotations
 
@@ -14,17 +24,48 @@ from lpv_mpc_controller.node_params import REALTIME
 from lpv_mpc_controller.policy import Policy
 from lpv_mpc_controller.status import fmt_s
 
+RATE_SMOOTHING = 0.2   # weight of the newest period in the smoothed wall / node-clock ratio
+RATE_MAX = 20.0        # the budget grows at most this much (a paused /clock is not a slow one)
+
+
+class ClockRate:
+    """The smoothed ratio of wall time to node-clock time between ticks (1 / real-time factor)."""
+
+    def __init__(self):
+        self.ratio = 1.0
+        self.prev = None  # (wall s, node ns) of the previous tick
+
+    def tick(self, wall_s: float, node_ns: int) -> float:
+        prev, self.prev = self.prev, (wall_s, node_ns)
+        if prev is not None and node_ns > prev[1]:
+            r = (wall_s - prev[0]) / ((node_ns - prev[1]) / NS_PER_S)
+            self.ratio += RATE_SMOOTHING * (min(max(r, 0.0), RATE_MAX) - self.ratio)
+        return self.ratio
+
+
+def set_time_budget(mpc, budget_s: float) -> None:
+    """Give the MPC's solver ``budget_s`` wall seconds per step from the next step on (the OSQP
+    time limit set through the solver's setter, when it has one)."""
+    mpc.budget_s = budget_s
+    qp = getattr(mpc, "_qp", None)
+    setter = qp.time_limit_setter() if qp is not None and getattr(qp, "ext", None) is not None else None
+    if setter is not None:
+        from lpv_mpc_controller.qp_solver import osqp_time_limit
+        qp.budget_s = budget_s
+        setter(osqp_time_limit(budget_s))
+
 
 class Realtime(Policy):
-    """The host also offers ``create_timer`` and ``internal_error``."""
+    """The host also offers ``create_timer``, ``get_clock``, ``sim_time``, ``core`` and ``internal_error``."""
     name = REALTIME
     realtime = True
 
     def __init__(self, host):
         super().__init__(host)
         self.latest = None  # the latest accepted state
-        self.tick0 = None   # perf_counter of the first tick
-        self.tick_n = 0
+        self.due_ns = None  # node time the next tick is due (None: before the first command)
+        self.rate = ClockRate()
+        self.budget_scale = 1.0  # the factor the real-time budget is given (>= 1)
 
     def start(self) -> None:
         self.host.create_timer(self.host.cfg.mpc.ts, self.on_tick)
@@ -38,25 +79,40 @@ class Realtime(Policy):
         except Exception as exc:  # noqa: BLE001
             self.host.internal_error("control timer", exc)
 
+    def late_ticks(self, now_ns: int) -> int:
+        """The due times this tick at ``now_ns`` passed without a tick (each a deadline miss);
+        moves the due time on."""
+        if self.due_ns is None:
+            return 0
+        missed = 0
+        while now_ns - self.due_ns >= self.ts_ns:
+            self.due_ns += self.ts_ns
+            missed += 1
+        self.due_ns += self.ts_ns
+        return missed
+
     def _tick(self) -> None:
         h = self.host
-        now = time.perf_counter()
-        period = self.ts_ns / NS_PER_S
-        if self.tick0 is None:
-            self.tick0 = now
-            self.tick_n = 0
-        else:
-            self.tick_n += 1
-            # ticks that never ran (the previous step overran by more than a period)
-            while now > self.tick0 + (self.tick_n + 1) * period:
-                self.tick_n += 1
-                h.counters.deadline_misses += 1
+        now_ns = h.get_clock().now().nanoseconds
+        self._scale_budget(time.perf_counter(), now_ns)
+        missed = self.late_ticks(now_ns)
+        h.counters.deadline_misses += missed
         s = self.latest
         if s is None or (h.inputs.waypoints is None and h.last_cmd is None):
             return  # the wall tick names what is missing
         if s.t_ns == h.last_used:  # no new state since the last step: the core predicts it to now
             h.counters.no_new_state += 1
-        h.step(s, deadline=self.tick0 + (self.tick_n + 1) * period)
+        if h.step(s, late=missed > 0) and self.due_ns is None:
+            self.due_ns = now_ns + self.ts_ns  # the first command: deadlines count from here
+
+    def _scale_budget(self, wall_s: float, now_ns: int) -> None:
+        if not self.host.sim_time:
+            return
+        self.budget_scale = max(1.0, self.rate.tick(wall_s, now_ns))
+        mpc = self.host.core.mpc
+        budget = mpc.cfg.mpc.time_budget * mpc.cfg.mpc.ts * self.budget_scale
+        if abs(mpc.budget_s - budget) > 0.05 * budget:  # not at every tick's jitter
+            set_time_budget(mpc, budget)
 
     def wait_bound(self) -> float:
         return self.host.p.start_timeout

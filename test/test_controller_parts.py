@@ -74,7 +74,8 @@ def test_counters_record():
     for level in (OK, WARN, ERROR, 7):
         n.count_level(level)
     assert (n.ok, n.warn, n.error) == (1, 1, 2)
-    n.count_step(Command(u=np.zeros(2), level=ERROR, safe=True), qp_failures=4, missed=True)
+    n.count_step(Command(u=np.zeros(2), level=ERROR, safe=True), qp_failures=4)
+    n.deadline_misses += 1  # counted per tick by the real-time policy (test_sim_time_realtime.py)
     assert (n.steps, n.error, n.safe, n.qp_failures, n.deadline_misses, n.fallback) == (1, 3, 1, 4, 1, 0)
     assert n.line().startswith("1 steps: 1 ok, 1 warn, 3 error, 1 safe, 4 QP failures, 1 deadline misses")
     fig = Figures()
