@@ -216,14 +216,33 @@ def fit(datasets, base: VehicleParams | None = None, *, fit_servo: bool = False,
                yaw_rate_gain={float(s): yaw_rate_gain(vehicle, s) for s in speeds})
 
 
-def dataset_from_bag(bag_dir) -> Dataset:
+def dataset_from_bag(bag_dir, vehicle: VehicleParams | None = None) -> Dataset:
     """States at their stamps and the command in force over each period, from a bag's
     /vehicle/state and /control/command (the report's alignment: a command answers the state it
-    is stamped with)."""
+    is stamped with), of any command type the controller publishes (JointState, Ackermann,
+    Autoware: :class:`lpv_mpc_av.bag.reader.CommandSeries`). Ackermann and Autoware commands carry
+    the net acceleration dVx/dt: it becomes the model's input a at the state it answers through
+    the inverse the plant applies (:func:`av_foundation.ros.commands.input_acceleration`) with
+    ``vehicle`` (default: config/controller.yaml's), the parameters the controller computed it
+    with. Only Vx depends on a: the lateral fit barely depends on that choice."""
+    from av_foundation.ros.commands import JOINT_STATE, input_acceleration
     from lpv_mpc_av import report
     from lpv_mpc_av.bag.reader import load_run
-    arr = report.run_arrays(load_run(bag_dir))
-    return Dataset(t=arr["t"], states=arr["states"], inputs=arr["inputs"], name=str(bag_dir))
+    run = load_run(bag_dir)
+    arr = report.run_arrays(run)
+    inputs = np.array(arr["inputs"], dtype=float)
+    if run.command.command_type != JOINT_STATE:
+        v = vehicle if vehicle is not None else _config_vehicle()
+        states = arr["states"]
+        for k in range(inputs.shape[0]):
+            if np.all(np.isfinite(inputs[k])):
+                inputs[k, 1] = input_acceleration(states[k], inputs[k, 0], inputs[k, 1], v)
+    return Dataset(t=arr["t"], states=arr["states"], inputs=inputs, name=str(bag_dir))
+
+
+def _config_vehicle() -> VehicleParams:
+    from av_foundation.params import config_path, controller_config_from_params, load_ros_params
+    return controller_config_from_params(load_ros_params(config_path("controller.yaml"), "controller")).vehicle
 
 
 def write_params(fit_result: Fit, path, base_params: dict | None = None) -> pathlib.Path:
@@ -244,7 +263,8 @@ def write_params(fit_result: Fit, path, base_params: dict | None = None) -> path
 
 
 def configure_parser(p):
-    p.add_argument("bags", nargs="+", help="bag directories with /vehicle/state and /control/command")
+    p.add_argument("bags", nargs="+", help="bag directories with /vehicle/state and /control/command (JointState, "
+                   "AckermannDriveStamped or autoware Control)")
     p.add_argument("--out", required=True, help="controller parameter file to write (YAML)")
     p.add_argument("--mass", type=float, default=None, help="vehicle mass [kg] (default: config/controller.yaml)")
     p.add_argument("--lf", type=float, default=None, help="CG to front axle [m]")
@@ -265,7 +285,7 @@ def run(args) -> int:
         kw = {k: getattr(args, k) for k in ("mass", "lf", "lr") if getattr(args, k) is not None}
         base = dataclasses.replace(base, **{"mass": kw.get("mass", base.mass), "lf": kw.get("lf", base.lf),
                                             "lr": kw.get("lr", base.lr)})
-        data = [dataset_from_bag(b) for b in args.bags]
+        data = [dataset_from_bag(b, base) for b in args.bags]
         result = fit(data, base, fit_servo=args.fit_servo, fit_delay=args.fit_delay, max_delay=args.max_delay)
     except (IdentifyError, ParameterError, BagError, ReportError, OSError) as exc:
         print(f"lpv-mpc identify: {exc}", file=sys.stderr)

@@ -17,6 +17,7 @@ import numpy as np
 
 from . import metadata as md_mod
 from av_foundation.ros import topics as T
+from av_foundation.ros.commands import ACKERMANN, AUTOWARE, JOINT_STATE, message_fields
 from .errors import (BagCorruptError, BagError, BagNotFoundError, BagTruncatedError,
                      MissingTopicsError, UnknownMessageTypeError)
 
@@ -156,13 +157,17 @@ class StateSeries:
 @dataclass
 class CommandSeries:
     """``control/command``: steering angle delta (rad) and acceleration a (m/s^2); times as in
-    :class:`StateSeries`."""
+    :class:`StateSeries`. ``command_type`` (av_foundation.ros.commands) says what a is:
+    joint_state (sensor_msgs/JointState), the model's longitudinal input; ackermann
+    (AckermannDriveStamped, header stamp) and autoware (autoware_control_msgs/Control, its
+    ``stamp``), the net dVx/dt the message carries (docs/commands.md)."""
     t: np.ndarray
     stamp: np.ndarray
     log_ns: np.ndarray
     stamp_ns: np.ndarray
     delta: np.ndarray
     a: np.ndarray
+    command_type: str = "joint_state"
 
     def __len__(self):
         return len(self.t)
@@ -239,6 +244,32 @@ class Run:
 START = "vehicle/start"
 
 
+def _command_type(m) -> str:
+    """The command type of a decoded control/command message (by its fields)."""
+    if hasattr(m, "drive"):
+        return ACKERMANN
+    if hasattr(m, "lateral") and hasattr(m, "longitudinal"):
+        return AUTOWARE
+    return JOINT_STATE
+
+
+def _command_values(m, kind: str) -> tuple[int, float, float]:
+    """(stamp ns, delta, a) of a decoded command message of ``kind`` (NaN for a missing value)."""
+    if kind != JOINT_STATE:
+        f = message_fields(m, kind)
+        delta = f["steering_angle"] if kind == ACKERMANN else f["steering_tire_angle"]
+        return int(f["stamp_ns"]), float(delta), float(f["acceleration"])
+    names, pos = list(m.name), list(m.position)
+
+    def get(name, fallback):
+        if name in names and names.index(name) < len(pos):
+            return float(pos[names.index(name)])
+        if not names and len(pos) == 2:
+            return float(pos[fallback])
+        return math.nan
+    return _stamp_ns(m.header), get(T.STEERING_NAME, 0), get(T.ACCEL_NAME, 1)
+
+
 def run_origin(msgs: dict) -> int | None:
     """The run's time origin [ns]: vehicle/start's stamp, else the first vehicle/state stamp."""
     start = msgs.get(START) or []
@@ -282,24 +313,17 @@ def load_run(bag_dir, *, require=(T.STATE, T.COMMAND)) -> Run:
         y=np.array([m.pose.pose.position.y for _, m in st], dtype=float))
 
     cm = msgs.get(T.COMMAND, [])
-    delta, acc = [], []
-    for _, m in cm:
-        names = list(m.name)
-        pos = list(m.position)
-
-        def get(name, fallback):
-            if name in names and names.index(name) < len(pos):
-                return float(pos[names.index(name)])
-            if not names and len(pos) == 2:
-                return float(pos[fallback])
-            return math.nan
-        delta.append(get(T.STEERING_NAME, 0))
-        acc.append(get(T.ACCEL_NAME, 1))
+    kinds = {_command_type(m) for _, m in cm}
+    if len(kinds) > 1:
+        raise BagError(f"bag {bag_dir}: {T.COMMAND} mixes command types ({', '.join(sorted(kinds))})")
+    kind = kinds.pop() if kinds else JOINT_STATE
+    values = [_command_values(m, kind) for _, m in cm]
     log = [t for t, _ in cm]
-    cns = [_stamp_ns(m.header) for _, m in cm]
+    cns = [v[0] for v in values]
     command = CommandSeries(t=rel(log), log_ns=np.asarray(log, dtype=np.int64), stamp=rel(cns),
                             stamp_ns=np.asarray(cns, dtype=np.int64),
-                            delta=np.array(delta, dtype=float), a=np.array(acc, dtype=float))
+                            delta=np.array([v[1] for v in values], dtype=float),
+                            a=np.array([v[2] for v in values], dtype=float), command_type=kind)
 
     diags = []
     # the controller's status (/diagnostics) and, in newer bags, its per-step figures (controller/debug)
