@@ -41,7 +41,8 @@ class PathFollower:
     A path equal to the one in use (:func:`path_key`: the same geometry re-published, for an
     untimed path whatever its stamps) keeps the plan and the projection;
     a different one is planned anew and the vehicle is re-projected onto it near its position and
-    heading (see :meth:`PathPlan.project`)."""
+    heading (see :meth:`PathPlan.project`): in the step, or (real time, :meth:`plan_in_background`)
+    in a worker thread while the steps keep the plan in use, swapped in when it is ready."""
 
     def __init__(self, cfg):
         self.settings = cfg.path
@@ -54,11 +55,13 @@ class PathFollower:
         self.s = None          # arc length of the last projection (None: none on this plan)
         self.v_ref = None      # the reference speed planned for now by the previous step
         self.replans = 0
+        self.executor = None   # plan_in_background's executor (None: plans are made in the step)
+        self.pending = None    # (path_key, Future) of the plan being made off the step
 
     def reset(self) -> None:
         """Forget the path in use, the projection and the reference speed (the next path is
         planned anew and the vehicle projected onto it from scratch)."""
-        self.source = self.plan = self.s = self.v_ref = None
+        self.source = self.plan = self.s = self.v_ref = self.pending = None
         self.note = ""
 
     def handles(self, wp: Waypoints) -> bool:
@@ -69,30 +72,55 @@ class PathFollower:
             wp._feasibility = check_timed(wp, self.constraints, self.settings.feasibility_margin)
         return not wp._feasibility.feasible
 
+    def plan_in_background(self, executor=None) -> None:
+        """From now on, a new path is planned off the control step (real time): the steps keep
+        the plan in use until the new one is ready, then swap to it (the projection starts anew).
+        ``executor``: where plans run (``submit(fn, *args)`` -> a Future; default: one worker
+        thread). The first plan is made in the step: there is nothing to keep meanwhile."""
+        if executor is None:
+            from concurrent.futures import ThreadPoolExecutor
+            executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="path_plan")
+        self.executor = executor
+
     def _use(self, wp: Waypoints) -> None:
         if self.source is not None and _same_path(self.source, wp):
             self.source = wp
+            if self.pending is not None:
+                self.pending[1].cancel()
+                self.pending = None
             return
-        if wp.kind == UNTIMED:
-            plan = plan_path(wp.x, wp.y, self.settings, self.constraints, ts=self.ts, horizon=self.n)
-            note = ""
+        note = "" if wp.kind == UNTIMED else wp._feasibility.message
+        if self.executor is not None and self.plan is not None:
+            key = path_key(wp)
+            if self.pending is None or self.pending[0] != key:
+                if self.pending is not None:
+                    self.pending[1].cancel()  # superseded (runs on if it started: its result is dropped)
+                self.pending = (key, self.executor.submit(self._plan, wp))
+            future = self.pending[1]
+            if not future.done():
+                return  # the plan in use meanwhile
+            plan = future.result()  # (a planning error is raised here, as in the step)
         else:
-            # the timed path's own speeds (segment chords over stamps) as the target profile
-            seg = np.hypot(np.diff(wp.x), np.diff(wp.y))
-            keep = np.concatenate([[True], seg > 1e-6])
-            sv = np.diff(wp.t_ns[keep]).astype(float) / 1e9
-            xk, yk = wp.x[keep], wp.y[keep]
-            if xk.shape[0] < 2:
-                raise WaypointError("timed path does not move: no geometry to follow")
-            vs = np.hypot(np.diff(xk), np.diff(yk)) / sv
-            s_mid = np.cumsum(np.hypot(np.diff(xk), np.diff(yk))) - 0.5 * np.hypot(np.diff(xk), np.diff(yk))
-            plan = plan_path(xk, yk, self.settings, self.constraints, ts=self.ts, horizon=self.n,
-                             v_target=lambda s: np.interp(s, s_mid, vs), v_end=float(vs[-1]),
-                             stop_at_end=False)
-            note = wp._feasibility.message
-        self.source, self.plan, self.note = wp, plan, note
+            plan = self._plan(wp)
+        self.source, self.plan, self.note, self.pending = wp, plan, note, None
         self.s = None
         self.replans += 1
+
+    def _plan(self, wp: Waypoints) -> PathPlan:
+        """The plan of ``wp`` (no state of the follower read or written: it may run in a thread)."""
+        if wp.kind == UNTIMED:
+            return plan_path(wp.x, wp.y, self.settings, self.constraints, ts=self.ts, horizon=self.n)
+        # the timed path's own speeds (segment chords over stamps) as the target profile
+        seg = np.hypot(np.diff(wp.x), np.diff(wp.y))
+        keep = np.concatenate([[True], seg > 1e-6])
+        sv = np.diff(wp.t_ns[keep]).astype(float) / 1e9
+        xk, yk = wp.x[keep], wp.y[keep]
+        if xk.shape[0] < 2:
+            raise WaypointError("timed path does not move: no geometry to follow")
+        vs = np.hypot(np.diff(xk), np.diff(yk)) / sv
+        s_mid = np.cumsum(np.hypot(np.diff(xk), np.diff(yk))) - 0.5 * np.hypot(np.diff(xk), np.diff(yk))
+        return plan_path(xk, yk, self.settings, self.constraints, ts=self.ts, horizon=self.n,
+                         v_target=lambda s: np.interp(s, s_mid, vs), v_end=float(vs[-1]), stop_at_end=False)
 
     def horizon_reference(self, wp: Waypoints, x, psi_now: float):
         """(ref (n, 6), flags, note) for the measured state x = [Vx, Vy, psi, psidot, X, Y]:

@@ -11,6 +11,8 @@ use_sim_time), so simulated time at any real-time factor gives the counters real
 - staleness: after the first command a state older than ``state_timeout`` on the node clock gets
   the safe command; a state older than the tick is predicted to it by the core with the commands
   already sent (ControllerCore.compute's ``now_ns``).
+- a new path's plan is made in a worker thread (PathFollower.plan_in_background): the steps keep
+  the plan in use until it is ready, so a long re-plan does not delay the commands.
 - the solver's time budget (``time_budget`` x Ts) is wall-clock time (what the CPU has): under
   use_sim_time it is scaled by the wall seconds a node-clock second lasts (1 / real-time factor,
   measured between ticks and smoothed, :class:`ClockRate`), never below the real-time budget.
@@ -68,6 +70,8 @@ class Realtime(Policy):
         self.budget_scale = 1.0  # the factor the real-time budget is given (>= 1)
 
     def start(self) -> None:
+        # a long re-plan (a new path of some km) runs off the control step: no late commands
+        self.host.core.paths.plan_in_background()
         self.host.create_timer(self.host.cfg.mpc.ts, self.on_tick)
 
     def accept(self, s) -> None:

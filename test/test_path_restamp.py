@@ -57,3 +57,50 @@ def test_the_key_is_computed_once_per_message():
     k = path_key(wp, "map")
     wp.x[0] = 99.0  # treated as immutable: the cached key stays
     assert path_key(wp) is k
+
+
+class HeldExecutor:
+    """An executor whose jobs run only when the test says so (no timing in the test)."""
+
+    def __init__(self):
+        from concurrent.futures import Future
+        self.Future, self.jobs = Future, []
+
+    def submit(self, fn, *args):
+        f = self.Future()
+        self.jobs.append((f, fn, args))
+        return f
+
+    def run_all(self):
+        for f, fn, args in self.jobs:
+            if f.set_running_or_notify_cancel():
+                f.set_result(fn(*args))
+        self.jobs = []
+
+
+def test_a_background_replan_keeps_the_old_plan_until_the_new_one_is_ready():
+    ts = CFG.mpc.ts_ns
+    core = ControllerCore(CFG)
+    ex = HeldExecutor()
+    core.paths.plan_in_background(ex)
+    a = _untimed(0)
+    core.compute(0, _state(0), a)  # the first plan: made in the step
+    plan_a = core.paths.plan
+    assert plan_a is not None and not ex.jobs
+    b = _untimed(10 ** 9, dy=0.5)
+    for k in (1, 2):  # the new plan is not ready: the steps answer with the plan in use
+        cmd = core.compute(k * ts, _state(k), b)
+        assert core.paths.plan is plan_a and core.paths.source is a and cmd.u is not None
+    assert len(ex.jobs) == 1  # submitted once, not at every step
+    ex.run_all()
+    core.compute(3 * ts, _state(3), b)
+    assert core.paths.plan is not plan_a and core.paths.source is b and core.paths.replans == 2
+    # the same as planned in the step
+    sync = ControllerCore(CFG)
+    sync.compute(0, _state(0), b)
+    assert np.array_equal(core.paths.plan.v, sync.paths.plan.v)
+    # a superseded pending plan is dropped; back to the path in use: nothing pending
+    core.compute(4 * ts, _state(4), _untimed(0, dy=1.0))
+    assert core.paths.pending is not None
+    core.compute(5 * ts, _state(5), _untimed(5, dy=0.5))  # the geometry in use again
+    assert core.paths.pending is None and ex.jobs[0][0].cancelled()
