@@ -7,7 +7,8 @@ use_sim_time), so simulated time at any real-time factor gives the counters real
   first tick after the first command). A tick that starts at node time ``now`` more than a period
   after it was due (the previous step overran, the executor or the clock source was late) is one
   miss for every due time it passed without a tick: ``steps + deadline_misses`` is the number of
-  periods of node time since the first command. Before the first command nothing is counted.
+  periods of node time since the first command. Before the first command nothing is counted; a
+  clock that goes back (a simulator restarted) re-anchors the due times.
 - staleness: after the first command a state older than ``state_timeout`` on the node clock gets
   the safe command; a state older than the tick is predicted to it by the core with the commands
   already sent (ControllerCore.compute's ``now_ns``).
@@ -88,6 +89,8 @@ class Realtime(Policy):
         moves the due time on."""
         if self.due_ns is None:
             return 0
+        if now_ns < self.due_ns - self.ts_ns:  # the clock went back (a simulator restarted): re-anchor
+            self.due_ns = now_ns
         missed = 0
         while now_ns - self.due_ns >= self.ts_ns:
             self.due_ns += self.ts_ns

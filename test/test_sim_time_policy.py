@@ -81,6 +81,15 @@ def test_late_ticks_count_one_miss_per_due_time_passed(monkeypatch):
     assert host2.counters.deadline_misses == 0
 
 
+def test_a_clock_that_goes_back_reanchors_the_deadlines(monkeypatch):
+    host = Host()
+    # 5 ticks at 100..104 Ts, the simulator restarts at 10 Ts, then a tick 2 periods late (17)
+    node = [(100 + i) * TS_NS for i in range(5)] + [(10 + i) * TS_NS for i in range(5)] + [17 * TS_NS]
+    drive(host, node, range(len(node)), monkeypatch)
+    assert host.counters.steps == 11 and host.counters.deadline_misses == 2
+    assert host.late == [False] * 10 + [True]
+
+
 def test_nothing_is_counted_before_the_first_command(monkeypatch):
     host = Host()
     host.inputs.waypoints = None  # no path: ticks run, no step
