@@ -47,11 +47,11 @@ class ClockRate:
 
 
 def set_time_budget(mpc, budget_s: float) -> None:
-    """Give the MPC's solver ``budget_s`` wall seconds per step from the next step on (the OSQP
-    time limit set through the solver's setter, when it has one)."""
+    """Give the MPC's solver ``budget_s`` wall seconds per step from the next step on (the solver's
+    time limit set through its adapter's setter, when it has one: OSQP's public API has none)."""
     mpc.budget_s = budget_s
-    qp = getattr(mpc, "_qp", None)
-    setter = qp.time_limit_setter() if qp is not None and getattr(qp, "ext", None) is not None else None
+    qp = getattr(mpc, "_qp", None)  # the solver adapter (OSQP or DAQP): each offers time_limit_setter
+    setter = qp.time_limit_setter() if qp is not None else None
     if setter is not None:
         from lpv_mpc_controller.qp_solver import osqp_time_limit
         qp.budget_s = budget_s
