@@ -3,7 +3,8 @@
 :func:`run_pso` runs :class:`lpv_mpc_av.pso.ParticleSwarm` generation by generation with any
 evaluator from :mod:`lpv_mpc_av.parallel` and, after every generation, writes to ``out_dir``:
 
-* ``state.json`` - checkpoint (atomic: temp file + ``os.replace``): swarm state, history,
+* ``state.json`` - checkpoint (atomic: temp file + ``os.replace``, then the mode of an ordinary
+  file, 0666 less the umask): swarm state, history,
   counters and a *fingerprint* of the problem (bounds, swarm size, seed, names, PSO options and
   the caller's optional ``problem`` dict). ``resume=True`` continues from it to the
   bit-identical result of an uninterrupted run, and refuses a checkpoint whose fingerprint
@@ -108,6 +109,13 @@ def _jnum(value):
     return value if math.isfinite(value) else repr(value)
 
 
+def _file_mode() -> int:
+    """The mode of a file created with open(): 0666 less the process's umask (0644 under 022)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def _atomic_write(path: pathlib.Path, write: Callable[[Any], None], binary: bool = False) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -116,6 +124,7 @@ def _atomic_write(path: pathlib.Path, write: Callable[[Any], None], binary: bool
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+        os.chmod(path, _file_mode())  # mkstemp creates 0600: the outputs are ordinary files
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -132,8 +141,15 @@ def _write_history(path: pathlib.Path, history: list, names: list) -> None:
 
 
 def _plot(path: pathlib.Path, history: list) -> None:
+    fig = convergence_figure(history)
+    _atomic_write(path, lambda fh: fig.savefig(fh, format="png"), binary=True)
+
+
+def convergence_figure(history: list):
+    """Best and mean fitness per generation (a matplotlib Figure; generation ticks are integers)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+    from matplotlib.ticker import MaxNLocator
 
     gen = [r["generation"] for r in history]
     best = np.array([r["best_f"] for r in history], dtype=float)
@@ -147,13 +163,14 @@ def _plot(path: pathlib.Path, history: list) -> None:
     shown = shown[np.isfinite(shown)]
     if shown.size and np.all(shown > 0):
         ax.set_yscale("log")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # generations are whole numbers
     ax.set_xlabel("generation")
     ax.set_ylabel("objective")
     ax.set_title("PSO convergence")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    _atomic_write(path, lambda fh: fig.savefig(fh, format="png"), binary=True)
+    return fig
 
 
 def _decode_row(row: dict) -> dict:

@@ -344,12 +344,24 @@ def run(args) -> int:
         for a, b in zip(check["parts"], ref["parts"]):
             print(f"| {a['scenario']} | {a['plant']} | {a['fitness']:.4g} | {_ct(a)} | {b['fitness']:.4g} | {_ct(b)} |")
         print(f"preset weights on the same fitness: {ref['fitness']:.6g}")
-    elif THESIS_WEIGHTS.get(args.scenario) is not None:
-        thesis = THESIS_WEIGHTS[args.scenario]
-        ref = objective.evaluate(thesis.vector())
-        print(f"thesis weights on the same fitness: {ref['fitness']:.6g}")
+        print(verdict(result.f, ref["fitness"], "preset's"))
+    else:
+        thesis = THESIS_WEIGHTS.get(args.scenario)
+        whose = "thesis's" if thesis is not None else "preset's"
+        ref = objective.evaluate((thesis or objective.base.weights).vector())
+        print(f"{whose[:-2]} weights on the same fitness: {ref['fitness']:.6g}")
+        print(verdict(result.f, ref["fitness"], whose))
     print(f"wrote {out / 'weights.yaml'}, {out / 'history.csv'}, {out / 'convergence.png'}, {out / 'state.json'}")
     return 0
+
+
+def verdict(tuned: float, reference: float, whose: str) -> str:
+    """One line: did the tuned weights beat the ``whose`` ("thesis's", "preset's") weights?"""
+    if tuned > reference:
+        return (f"WORSE: the tuned weights ({tuned:.6g}) are worse than the {whose} ({reference:.6g}) on the same "
+                f"fitness: keep the {whose} weights, or tune longer (--swarm, --generations) or with "
+                f"--initial preset")
+    return f"better: the tuned weights ({tuned:.6g}) beat the {whose} ({reference:.6g}) on the same fitness"
 
 
 def initial_swarm(args, base: ControllerConfig) -> list:
