@@ -23,7 +23,7 @@ venv-jazzy: $(JAZZY_STAMP)
 
 # setup.py's data_files (ament index marker, package.xml, config/, launch/, the lib/lpv_mpc_av
 # launchers for `ros2 run`) are installed by install_data: an editable pip install skips them.
-DATA_FILES := $(wildcard resource/* config/*.yaml config/*.xml config/weights/*.yaml launch/*.py scripts/* interfaces/*/* interfaces/*/msg/*)
+DATA_FILES := $(wildcard resource/* config/*.yaml config/*.xml config/weights/*.yaml config/rviz/*.rviz config/foxglove/*.json launch/*.py scripts/* interfaces/*/* interfaces/*/msg/*)
 
 # A step that builds more packages into a venv (e.g. interface packages with the rosidl generators
 # from PyPI) goes right after the `pip install -e` line of each venv recipe.

@@ -35,6 +35,9 @@ data_files = [
     ("share/" + PACKAGE + "/config", sorted(f for f in glob.glob("config/*") if os.path.isfile(f))),
     ("share/" + PACKAGE + "/config/weights", sorted(glob.glob("config/weights/*.yaml"))),
     ("share/" + PACKAGE + "/config/plants", sorted(glob.glob("config/plants/*.yaml"))),
+    # viewer set-ups of a run's topics (docs/visualisation.md)
+    ("share/" + PACKAGE + "/config/rviz", sorted(glob.glob("config/rviz/*.rviz"))),
+    ("share/" + PACKAGE + "/config/foxglove", sorted(glob.glob("config/foxglove/*.json"))),
     ("share/" + PACKAGE + "/launch", sorted(glob.glob("launch/*.py"))),
 ]
 # the command types' interface definitions, for lpv_mpc_av.tools.build_interfaces (docs/commands.md)
