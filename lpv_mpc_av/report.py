@@ -3,8 +3,13 @@
 Reads each bag with rosbags (:func:`lpv_mpc_av.bag.reader.load_run`), rebuilds the run as arrays
 (states at their header stamps, the command applied from the stamp of the state it answered),
 computes the same metrics as ``lpv-mpc sim`` (:func:`lpv_mpc_av.metrics.evaluate`) and draws the
-thesis's chapter-5 figures with every run overlaid, plus a controller step-time histogram and a
-constraint-activity plot from /diagnostics. Writes DIR/report.md, DIR/metrics.json and PNGs.
+thesis's chapter-5 figures with every run overlaid (:mod:`lpv_mpc_av.plots`: the path, the
+cross-track error on a log axis, the inputs with their limits, the states and errors; a run that
+diverged leaves axes kept on the reference), plus a controller step-time histogram (log axis, ms)
+and a constraint-activity plot from /diagnostics and controller/debug (constraints that were never
+active are left out). Writes DIR/report.md, DIR/metrics.json and PNGs; report.md opens with the
+scenario and each run's settings (controller, Np, Nc, Ts, Q, R, limits, plant, mode) as the bag
+recorded them (the controller's parameters in the bag's custom_data, written by ``lpv-mpc run --bag``).
 
 The reference comes from, in order: ``--scenario``; the bag's metadata custom_data
 ``lpv_mpc_av.scenario`` (written by ``lpv-mpc run --bag``) or a recorded /reference/scenario string; the recorded
@@ -118,7 +123,7 @@ def analyse(bag_dirs, scenario=None, labels=None):
         from lpv_mpc_av.bag.replay_check import CUSTOM_ABORTED_KEY, bag_custom
         m["aborted"] = bag_custom(bag, CUSTOM_ABORTED_KEY) or ""
         arr.update(label=label, ref=M.reference_states(ref, arr["t"]), metrics=m, run=run,
-                   step_ms=step_ms, solve_ms=solve_ms)
+                   step_ms=step_ms, solve_ms=solve_ms, aborted=m["aborted"], settings=recorded_settings(bag))
         runs.append(arr)
     return runs, reference
 
@@ -131,27 +136,99 @@ def _label(run) -> str | None:
     return None
 
 
-def diagnostics_figure(runs, path):
-    """Constraint activity over time: the controller's 'active_*' and slack diagnostics."""
-    from lpv_mpc_av import plots
-    plt = plots.plt
+ACTIVITY_LABELS = {  # controller/debug keys (lpv_mpc_controller.status.step_values) -> what they mean
+    "active_delta": "steering limit: planned steps at it",
+    "active_ddelta": "steering-rate limit: planned steps at it",
+    "active_daccel": "accel.-rate limit: planned steps at it",
+    "active_soft_vx": "Vx soft bound active: slack [m/s]",
+    "active_soft_vy": "Vy soft bound active: slack [m/s]",
+    "active_soft_accel": "accel. soft bound active: slack [m/s^2]",
+    "fallback_count": "fallback plans (count)",
+    "fallbacks": "fallback plans (count)",
+    "deadline_misses": "deadline misses (count)",
+}
+NOISE = 1e-9  # a series whose largest |value| is below this never showed an active constraint
+
+
+def activity_label(key: str) -> str:
+    """The human name of a constraint diagnostic (``active_soft_vx`` -> "Vx soft bound active ...")."""
+    if key in ACTIVITY_LABELS:
+        return ACTIVITY_LABELS[key]
+    return key.removeprefix("active_").replace("soft_", "soft bound ").replace("_", " ")
+
+
+def activity_series(runs) -> list:
+    """[(label, [(run label, t, value), ...])] of the constraint diagnostics that were ever active
+    (max |value| >= NOISE in some run): a panel of solver noise only says nothing."""
     keys = sorted({k for r in runs for _, k in r["run"].diagnostic_keys()
-                   if k.startswith("active_") or k.startswith("soft_") or k in ("fallbacks", "deadline_misses")})
-    fig, axs = plt.subplots(max(1, len(keys)), 1, figsize=(8, 1.8 * max(1, len(keys))), sharex=True)
-    axs = np.atleast_1d(axs)
-    for ax, k in zip(axs, keys):
+                   if k.startswith(("active_", "soft_")) or k in ("fallbacks", "fallback_count", "deadline_misses")})
+    series = []
+    for k in keys:
+        lines = []
         for r in runs:
             t, v = r["run"].diagnostic(k)
             if t.size:
-                ax.step(t - t[0], v, where="post", label=r["label"])
-        ax.set_ylabel(k, fontsize=8)
-        ax.grid(True, alpha=0.3)
-    if keys:
-        axs[0].legend()
-    else:
-        axs[0].text(0.5, 0.5, "no constraint diagnostics recorded", ha="center")
-    axs[-1].set_xlabel("t [s]")
-    return plots._save(fig, path)
+                lines.append((r["label"], t - t[0], v))
+        if any(np.nanmax(np.abs(v), initial=0.0) >= NOISE for _, _, v in lines):
+            series.append((activity_label(k), lines))
+    return series
+
+
+def diagnostics_figure(runs, path):
+    """Constraint activity over time: the controller's 'active_*' and slack diagnostics."""
+    from lpv_mpc_av import plots
+    return plots.activity_figure(activity_series(runs), path)
+
+
+def recorded_settings(bag) -> dict:
+    """The run's settings as the bag recorded them: ``cfg`` (a ControllerConfig of the controller's
+    parameters in custom_data, None when not recorded), ``plant`` and ``mode`` (None when not recorded)."""
+    from lpv_mpc_av.bag.contract import MODE_KEY
+    from lpv_mpc_av.bag.replay_check import bag_controller_params, bag_custom
+    from av_foundation.params import ParameterError, controller_config_from_params
+    params = bag_controller_params(bag)
+    try:
+        cfg = controller_config_from_params(params) if params else None
+    except (ParameterError, TypeError, ValueError):
+        cfg = None
+    return {"cfg": cfg, "plant": bag_custom(bag, CUSTOM_PLANT_KEY), "mode": bag_custom(bag, MODE_KEY)}
+
+
+CUSTOM_PLANT_KEY = "lpv_mpc_av.plant"
+
+
+def scenario_text(reference, runs) -> list[str]:
+    """The report's opening: what the reference is and how long each run lasted."""
+    doc = (type(reference).__doc__ or "").strip().splitlines()
+    what = doc[0] if doc and type(reference).__name__ not in ("SplinePath", "UntimedPath") else "a path"
+    s = reference.sample(np.linspace(0.0, reference.t_end, 2001))
+    lines = [f"## Scenario: {reference.name}", "",
+             f"{what.rstrip('.')}: {reference.length():.0f} m of path over {reference.t_end:.1f} s, reference "
+             f"speed {np.min(s.v):.1f}..{np.max(s.v):.1f} m/s. The tracking figures overlay "
+             + ", ".join(f"{r['label']} ({r['t'][-1]:.1f} s" + (f", {r['aborted']}" if r.get("aborted") else "")
+                         + ")" for r in runs) + "."]
+    return lines
+
+
+def settings_table(runs) -> list[str]:
+    """One row per run: the recorded controller settings, plant and mode."""
+    def vec(v):
+        return "diag(" + ", ".join(f"{x:g}" for x in v) + ")"
+    lines = ["## Run settings (recorded in the bags)", "",
+             "| run | controller | Np | Nc | Ts [s] | prediction | Q (Vx, Vy, psi, psidot, X, Y) | R (d delta, d a) "
+             "| steering / accel. limits | plant | mode |", "|---|---|---:|---:|---:|---|---|---|---|---|---|"]
+    for r in runs:
+        st = r.get("settings") or {}
+        cfg = st.get("cfg")
+        plant, mode = st.get("plant") or "not recorded", st.get("mode") or "not recorded"
+        if cfg is None:
+            lines.append(f"| {r['label']} | not recorded |  |  |  |  |  |  |  | {plant} | {mode} |")
+            continue
+        m, c = cfg.mpc, cfg.constraints
+        lines.append(f"| {r['label']} | {cfg.formulation} | {m.horizon} | {m.control_horizon} | {m.ts:g} | "
+                     f"{m.discretisation} | {vec(cfg.weights.q)} | {vec(cfg.weights.r)} | "
+                     f"+-{np.degrees(c.delta_max):.3g} deg / {c.accel_min:g}..{c.accel_max:g} m/s^2 | {plant} | {mode} |")
+    return lines
 
 
 def write_report(runs, reference, out) -> pathlib.Path:
@@ -159,15 +236,18 @@ def write_report(runs, reference, out) -> pathlib.Path:
     from lpv_mpc_av.compare import table
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    cfgs = [(r.get("settings") or {}).get("cfg") for r in runs]
+    limits = next((c.constraints for c in cfgs if c is not None), Constraints())
     figs = plots.thesis_figures(runs, reference.path_xy(), out, title=f"{reference.name}: "
-                                + " vs ".join(r["label"] for r in runs))
+                                + " vs ".join(r["label"] for r in runs), limits=limits)
     figs.append(plots.histogram_figure([{"label": r["label"], "step_ms": r["step_ms"]} for r in runs],
                                        out / "step_time_hist.png"))
     figs.append(diagnostics_figure(runs, out / "constraint_activity.png"))
     metrics = [r["metrics"] for r in runs]
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    lines = [f"# Run report: {reference.name}", "",
-             "| run | bag |", "|---|---|"] + [f"| {r['label']} | `{r['metrics']['bag']}` |" for r in runs]
+    lines = [f"# Run report: {reference.name}", ""] + scenario_text(reference, runs) + [""]
+    lines += settings_table(runs) + [""]
+    lines += ["| run | bag |", "|---|---|"] + [f"| {r['label']} | `{r['metrics']['bag']}` |" for r in runs]
     lines += ["", table([(r["label"], r["metrics"]) for r in runs]), ""]
     lines += [f"![{f.stem}]({f.name})" for f in figs]
     md = out / "report.md"
