@@ -1,6 +1,15 @@
-"""``lpv-mpc compare``: every controller on one scenario, one markdown table."""
+"""``lpv-mpc compare``: every controller on one scenario, one markdown table.
+
+``--out DIR`` writes the table to DIR/compare.md and the metrics to DIR/metrics.json; ``--plot``
+(default DIR: out/compare/<scenario>) draws every controller in one set of figures: path.png,
+cross_track.png (log axis), inputs.png (with the limits) and, for an untimed path,
+speed_profile.png (the planned speed against each run's Vx over the arc length); compare.md links
+them.
+"""
 from __future__ import annotations
 
+import json
+import pathlib
 import sys
 
 from av_foundation.params import CONTROLLERS, ParameterError
@@ -19,6 +28,11 @@ def configure_parser(p):
     add_plant_arguments(p)
     p.add_argument("--controllers", default=",".join(CONTROLLERS), help="comma-separated list")
     p.add_argument("--duration", type=float, default=None)
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="write the table (DIR/compare.md) and metrics (DIR/metrics.json) there")
+    p.add_argument("--plot", action="store_true",
+                   help="also draw path, cross-track, inputs (and, for an untimed path, speed-profile) figures of "
+                        "all controllers in DIR (default out/compare/<scenario>)")
 
 
 def table(rows) -> str:
@@ -49,25 +63,62 @@ def compare(args):
     check_duration(args.duration)
     names = controllers_of(args.controllers)
     reference = make_reference(args.scenario, speed=args.speed)
-    rows = []
+    rows, results = [], []
     preset = None
     for name in names:
         cfg, preset = build_config(args, name)
         plant, cfg, plant_vehicle = build_plant(args, cfg)
-        rows.append((name, simulate(reference, cfg, duration=args.duration, plant=plant,
-                                    plant_vehicle=plant_vehicle).metrics))
-    return reference, cfg, preset, rows
+        results.append(simulate(reference, cfg, duration=args.duration, plant=plant, plant_vehicle=plant_vehicle))
+        rows.append((name, results[-1].metrics))
+    return reference, cfg, preset, rows, results
+
+
+def out_dir(args) -> pathlib.Path | None:
+    """--out, or with --plot alone out/compare/<scenario>; None when neither is given."""
+    if getattr(args, "out", None):
+        return pathlib.Path(args.out)
+    if getattr(args, "plot", False):
+        return pathlib.Path("out/compare") / pathlib.Path(str(args.scenario)).stem
+    return None
+
+
+def write_outputs(out: pathlib.Path, heading: str, rows, results, plot: bool) -> list[pathlib.Path]:
+    """DIR/compare.md (heading, table, figures), DIR/metrics.json and, with ``plot``, the figures."""
+    out.mkdir(parents=True, exist_ok=True)
+    figs = []
+    if plot:
+        from lpv_mpc_av import plots
+        runs = [plots.sim_run(r, name) for (name, _), r in zip(rows, results)]
+        reference = results[0].reference
+        ref_xy = reference.path_xy()
+        title = f"{reference.name}: " + " vs ".join(name for name, _ in rows)
+        figs = [plots.path_figure(runs, ref_xy, out / "path.png", title),
+                plots.cross_track_figure(runs, ref_xy, out / "cross_track.png"),
+                plots.inputs_figure(runs, out / "inputs.png", results[0].cfg.constraints)]
+        figs += plots.speed_figures(runs, reference, out)
+    (out / "metrics.json").write_text(json.dumps([dict(m, controller=n) for n, m in rows], indent=2, default=str))
+    md = [f"# {heading}", "", table(rows), ""] + [f"![{f.stem}]({f.name})" for f in figs]
+    (out / "compare.md").write_text("\n".join(md) + "\n")
+    return figs
 
 
 def run(args) -> int:
     try:
-        reference, cfg, preset, rows = compare(args)
+        out = out_dir(args)
+        if out is not None:
+            from lpv_mpc_av.sim_cli import prepare_out
+            prepare_out(out)
+        reference, cfg, preset, rows, results = compare(args)
     except (ReferenceError, ParameterError, FileNotFoundError) as exc:
         print(f"lpv-mpc compare: error: {exc}", file=sys.stderr)
         return 2
-    print(f"{reference.name}, plant {rows[0][1].get('plant', 'linear') if rows else '-'}, {preset} preset: Ts = {cfg.mpc.ts} s, Np = {cfg.mpc.horizon}, Nc = {cfg.mpc.control_horizon}, "
-          f"Q = diag{tuple(cfg.weights.q)}, R = diag{tuple(cfg.weights.r)}\n")
+    heading = (f"{reference.name}, plant {rows[0][1].get('plant', 'linear') if rows else '-'}, {preset} preset: Ts = {cfg.mpc.ts} s, Np = {cfg.mpc.horizon}, Nc = {cfg.mpc.control_horizon}, "
+               f"Q = diag{tuple(cfg.weights.q)}, R = diag{tuple(cfg.weights.r)}")
+    print(heading + "\n")
     print(table(rows))
+    if out is not None:
+        figs = write_outputs(out, heading, rows, results, args.plot)
+        print(f"wrote {out / 'compare.md'}, {out / 'metrics.json'}" + (f" and {len(figs)} figures" if figs else ""))
     failed = [name for name, m in rows if m.get("aborted")]
     if failed:  # as `lpv-mpc run`: a run that diverged or left the model's domain is a failed run
         print(f"lpv-mpc compare: failed runs: {', '.join(failed)} (exit {EXIT_RUN_FAILED})", file=sys.stderr)

@@ -273,6 +273,23 @@ def speed_profile_figure(runs, reference, path, title="Speed profile"):
     return _save(fig, path)
 
 
+def sim_run(result, label: str | None = None) -> dict:
+    """A run dict of a :class:`lpv_mpc_av.sim.SimResult` (label: its controller by default)."""
+    from lpv_mpc_av.metrics import reference_states
+    return {"t": result.t, "states": result.states, "inputs": result.inputs, "label": label or result.cfg.formulation,
+            "ref": reference_states(result.reference, result.t), "step_ms": result.step_s * 1e3,
+            "aborted": result.aborted}
+
+
+def speed_figures(runs, reference, out_dir, prefix="") -> list[pathlib.Path]:
+    """The speed-profile figure when the reference is an untimed path (its speed planned by the
+    controller), else nothing."""
+    if not getattr(reference, "untimed", False):
+        return []
+    return [speed_profile_figure(runs, reference, pathlib.Path(out_dir) / f"{prefix}speed_profile.png",
+                                 f"{reference.name}: planned speed and Vx")]
+
+
 def thesis_figures(runs, ref_xy, out_dir, prefix="", title="Trajectory tracking", limits=None) -> list[pathlib.Path]:
     """The chapter-5 set: path, cross-track error, inputs (with ``limits``), Vx/Vy, yaw/yaw rate,
     X/Y, errors."""

@@ -160,7 +160,8 @@ def plot_run(result, out: pathlib.Path):
            "label": result.cfg.formulation, "step_ms": result.step_s * 1e3}
     ref_xy = result.reference.path_xy()
     return [plots.path_figure([run], ref_xy, out / "path.png", f"{result.reference.name}: {result.cfg.formulation}"),
-            plots.inputs_figure([run], out / "inputs.png"), plots.errors_figure([run], out / "errors.png")]
+            plots.inputs_figure([run], out / "inputs.png"), plots.errors_figure([run], out / "errors.png")] \
+        + plots.speed_figures([run], result.reference, out)  # untimed paths: planned speed vs Vx
 
 
 MAX_DURATION = 86400.0  # [s] one simulated day: longer runs would hold millions of steps in memory
