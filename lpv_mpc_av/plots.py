@@ -183,13 +183,15 @@ def cross_track_figure(runs, ref_xy, path, title="Cross-track (lateral) error"):
     diverging run's metres on one readable axis."""
     offs = _offs(runs, ref_xy)
     fig, ax = plt.subplots(figsize=(8, 4.5))
+    top = 2.0  # at least up to 1 m: the 1 cm / 10 cm / 1 m marks are always on the axis
     for r, off in zip(runs, offs):
         ct = cross_track_of(r, ref_xy)
         finite = ct[np.isfinite(ct)]
         peak = f", max {finite.max():.3g} m" if finite.size else ""
+        top = max(top, 3.0 * float(finite.max())) if finite.size else top
         ax.plot(r["t"][: len(ct)], np.maximum(ct, CROSS_TRACK_FLOOR_M), label=_label(r, off) + peak)
     ax.set_yscale("log")
-    ax.set_ylim(bottom=CROSS_TRACK_FLOOR_M)
+    ax.set_ylim(CROSS_TRACK_FLOOR_M, top)
     for v, txt in ((0.01, "1 cm"), (0.1, "10 cm"), (1.0, "1 m")):
         ax.axhline(v, color="0.6", lw=0.6, ls=":")
         ax.text(1.0, v, f" {txt}", transform=ax.get_yaxis_transform(), va="center", fontsize=7, color="0.4")

@@ -4,7 +4,8 @@ It calls the same core objects with the same numbers as the three ROS nodes in l
 reference sampled into time-stamped waypoints (:func:`sample_waypoints`), the state as read back
 from nav_msgs/Odometry (:func:`measure_state`), :class:`ControllerCore` and the plant
 (:func:`av_plant_sim.plants.make_plant`: the linear-tyre bicycle's RK4 by default, or any plant a
-:class:`PlantConfig` names).
+:class:`PlantConfig` names, or a plant object of the caller's with the
+:class:`av_plant_sim.vehicle.PlantBase` interface).
 """
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from av_plant_sim.vehicle import DEFAULT_SUBSTEPS, PlantDomainError
+from av_plant_sim.vehicle import DEFAULT_SUBSTEPS, PlantBase, PlantDomainError
 from lpv_mpc_av import metrics as M
 from av_foundation.msg_math import NS_PER_S, measure_state
 from av_foundation.params import ControllerConfig, PlantConfig, VehicleParams
@@ -64,10 +65,15 @@ def reference_waypoints(reference, duration: float, ts_ns: int, horizon: int):
 def simulate(reference, cfg: ControllerConfig, *, duration: float | None = None,
              plant_vehicle: VehicleParams | None = None, substeps: int = DEFAULT_SUBSTEPS, x0=None,
              abort_error_m: float = 100.0, progress=None, compute_metrics: bool = True,
-             plant: PlantConfig | None = None, realtime: bool = False) -> SimResult:
+             plant: PlantConfig | PlantBase | None = None, realtime: bool = False) -> SimResult:
     """Run the closed loop for ``duration`` seconds (default: the scenario's).
 
-    ``plant``: which plant (default: the linear-tyre bicycle, the controller's own model);
+    ``plant``: which plant (default: the linear-tyre bicycle, the controller's own model): a
+    PlantConfig (made by :func:`av_plant_sim.plants.make_plant`), or a plant object of your own
+    with the :class:`av_plant_sim.vehicle.PlantBase` interface (``reset(x0)``, ``step(u, dt)``
+    returning the new state, ``x``/``state``; raising PlantDomainError ends the run as failed):
+    it is reset to ``x0`` and stepped as is (``substeps`` and ``plant_vehicle`` do not apply; the
+    metrics' ``plant`` is its ``name``);
     ``plant_vehicle``: the bicycle plants' parameters (default: the controller's).
     ``realtime``: the controller enforces its wall-clock time budget as the real-time node does
     (results then depend on the machine's load when the budget binds).
@@ -86,8 +92,13 @@ def simulate(reference, cfg: ControllerConfig, *, duration: float | None = None,
     else:
         wp, steps = reference_waypoints(reference, duration, ts_ns, cfg.mpc.horizon)
     x0 = reference.initial_state() if x0 is None else np.asarray(x0, dtype=float)
-    plant_cfg = plant or PlantConfig()
-    plant = make_plant(plant_cfg, plant_vehicle or cfg.vehicle, x0, substeps=substeps)
+    if plant is None or isinstance(plant, PlantConfig):
+        plant_cfg = plant or PlantConfig()
+        plant_label = plant_cfg.label()
+        plant = make_plant(plant_cfg, plant_vehicle or cfg.vehicle, x0, substeps=substeps)
+    else:  # the caller's own plant object
+        plant_label = str(getattr(plant, "name", type(plant).__name__))
+        plant.reset(x0)
     core = ControllerCore(cfg, realtime=True) if realtime else ControllerCore(cfg)
     states = np.empty((steps + 1, 6))
     states[0] = plant.state
@@ -138,7 +149,7 @@ def simulate(reference, cfg: ControllerConfig, *, duration: float | None = None,
         res.metrics["aborted"] = aborted
         res.metrics["controller"] = cfg.formulation
         res.metrics["scenario"] = getattr(reference, "name", "path")
-        res.metrics["plant"] = plant_cfg.label()
+        res.metrics["plant"] = plant_label
     return res
 
 
