@@ -184,7 +184,7 @@ def recorded_settings(bag) -> dict:
     """The run's settings as the bag recorded them: ``cfg`` (a ControllerConfig of the controller's
     parameters in custom_data, None when not recorded), ``plant`` and ``mode`` (None when not recorded)."""
     from lpv_mpc_av.bag.contract import MODE_KEY
-    from lpv_mpc_av.bag.replay_check import bag_controller_params, bag_custom
+    from lpv_mpc_av.bag.replay_check import CUSTOM_PLANT_KEY, bag_controller_params, bag_custom
     from av_foundation.params import ParameterError, controller_config_from_params
     params = bag_controller_params(bag)
     try:
@@ -192,9 +192,6 @@ def recorded_settings(bag) -> dict:
     except (ParameterError, TypeError, ValueError):
         cfg = None
     return {"cfg": cfg, "plant": bag_custom(bag, CUSTOM_PLANT_KEY), "mode": bag_custom(bag, MODE_KEY)}
-
-
-CUSTOM_PLANT_KEY = "lpv_mpc_av.plant"
 
 
 def scenario_text(reference, runs) -> list[str]:

@@ -321,12 +321,21 @@ def run_closed_loop(scenario: str, controller="lpv", mode: str = LOCKSTEP, durat
     if bag_dir is not None and result["exit_codes"].get("recorder") == 0:
         check_bag(result, bag_dir, traj, ns)
         annotate_run_bag(bag_dir, scenario, {k: v for k, v in cparams.items()
-                                          if k not in ("mode", "summary_json", "use_sim_time")}, result)
+                                          if k not in ("mode", "summary_json", "use_sim_time")}, result,
+                         plant=_plant_label(plant_params))
     judge(result, duration, ts, sim)
     (out / "summary.json").write_text(json.dumps(result, indent=1, default=str))
     if not quiet:
         print_summary(result)
     return result
+
+
+def _plant_label(plant_params: dict) -> str | None:
+    """The label of the plant the plant node simulates (its plant_model / plant_params), None if unknown."""
+    try:
+        return P.plant_config(plant_params.get("plant_model") or None, plant_params.get("plant_params") or None).label()
+    except Exception:  # noqa: BLE001 - a label for the report only; the plant node checked its options
+        return None
 
 
 def _wait_for_recorder(rec: procs.ManagedProcess, topics, timeout_s: float = 15.0) -> None:

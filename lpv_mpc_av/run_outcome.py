@@ -102,14 +102,16 @@ def judge(result: dict, duration: float, ts: float, sim: bool) -> None:
     result["ok"] = result["outcome"] == "completed"
 
 
-def annotate_run_bag(bag_dir, scenario, params, result) -> None:
-    """Store scenario and controller parameters in the bag's metadata (for lpv-mpc replay-check)."""
+def annotate_run_bag(bag_dir, scenario, params, result, plant: str | None = None) -> None:
+    """Store scenario, controller parameters and the plant's label in the bag's metadata (for
+    lpv-mpc replay-check and report)."""
     try:
         from lpv_mpc_av.bag.replay_check import annotate_bag
     except ImportError:
         return
     try:
-        annotate_bag(bag_dir, scenario=scenario, controller_params=params, aborted=result.get("aborted") or "")
+        annotate_bag(bag_dir, scenario=scenario, controller_params=params, aborted=result.get("aborted") or "",
+                     plant=plant)
     except Exception as exc:  # noqa: BLE001 - the bag itself is fine; say why it has no annotation
         result["bag_annotation_error"] = f"{type(exc).__name__}: {exc}"
 

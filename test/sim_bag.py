@@ -9,9 +9,8 @@ import yaml
 from lpv_mpc_av.bag.contract import MODE_KEY
 from lpv_mpc_av.bag.msgdefs import _store
 from lpv_mpc_av.bag.qos import QosProfile
-from lpv_mpc_av.bag.replay_check import CUSTOM_ABORTED_KEY, CUSTOM_PARAMS_KEY, CUSTOM_SCENARIO_KEY
+from lpv_mpc_av.bag.replay_check import CUSTOM_ABORTED_KEY, CUSTOM_PARAMS_KEY, CUSTOM_PLANT_KEY, CUSTOM_SCENARIO_KEY
 from lpv_mpc_av.bag.writer import BagWriter
-from lpv_mpc_av.report import CUSTOM_PLANT_KEY
 from av_foundation.msg_math import yaw_to_quat
 
 T0_NS = 1_700_000_000 * 10**9

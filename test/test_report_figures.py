@@ -94,3 +94,18 @@ def test_a_diverged_run_stays_off_non_physical_axes(bags, tmp_path, figures):
     # a good pair of runs keeps the automatic axes and plain labels
     plots.path_figure(runs[:1], ref_xy, tmp_path / "good.png")
     assert figures["good.png"][0][5] == ["reference", "LPV-MPC"]
+
+
+def test_run_bags_record_the_plant_for_the_report(bags, tmp_path):
+    import shutil
+
+    from av_foundation.params import plant_config
+    from lpv_mpc_av.bag.replay_check import annotate_bag
+    from lpv_mpc_av.ros_run import _plant_label
+    bag = tmp_path / "bag"
+    shutil.copytree(bags["lpv"][0], bag)
+    label = _plant_label({"plant_model": "cr-st", "plant_params": "1"})
+    assert label == plant_config("cr-st", "1").label() and label != _plant_label({"plant_model": "linear"})
+    annotate_bag(bag, plant=label)
+    assert report.recorded_settings(bag)["plant"] == label
+    assert report.recorded_settings(bag)["cfg"] == thesis_preset(SCENARIO, "lpv")

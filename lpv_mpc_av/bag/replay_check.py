@@ -33,11 +33,12 @@ from .errors import BagCorruptError, BagError
 CUSTOM_PARAMS_KEY = "lpv_mpc_av.controller_params"
 CUSTOM_SCENARIO_KEY = "lpv_mpc_av.scenario"
 CUSTOM_ABORTED_KEY = "lpv_mpc_av.aborted"
+CUSTOM_PLANT_KEY = "lpv_mpc_av.plant"  # the simulated vehicle's label (PlantConfig.label()), for lpv-mpc report
 
 
 def annotate_bag(bag_dir, *, scenario: str | None = None, controller_params: dict | None = None,
-                 aborted: str | None = None, mode: str | None = None) -> None:
-    """Store the run's scenario, controller parameters and (if the plant stopped it early) why,
+                 aborted: str | None = None, mode: str | None = None, plant: str | None = None) -> None:
+    """Store the run's scenario, controller parameters, plant and (if the plant stopped it early) why,
     in the bag's custom_data: metadata.yaml and the MCAP's closing rosbag2 record (so that
     ``bag repair`` and rosbag2 readers of the MCAP alone keep them)."""
     from .tools import update_custom_data
@@ -48,6 +49,8 @@ def annotate_bag(bag_dir, *, scenario: str | None = None, controller_params: dic
         custom[CUSTOM_PARAMS_KEY] = yaml.safe_dump(controller_params, sort_keys=False)
     if aborted:
         custom[CUSTOM_ABORTED_KEY] = str(aborted)
+    if plant:
+        custom[CUSTOM_PLANT_KEY] = str(plant)
     if mode:  # lockstep | realtime: which topic contract the bag is checked against
         from .contract import MODE_KEY
         custom[MODE_KEY] = str(mode)
