@@ -20,6 +20,7 @@ from lpv_mpc_av import metrics as M
 from av_foundation.msg_math import NS_PER_S, measure_state
 from av_foundation.params import ControllerConfig, PlantConfig, VehicleParams
 from lpv_mpc_controller.core import REFUSED, ControllerCore
+from lpv_mpc_controller.horizon import horizon_span_ns
 from lpv_mpc_controller.mpc import STATUS_CLASSES
 from reference_publisher.sampling import sample_waypoints
 
@@ -56,10 +57,16 @@ class SimResult:
         return int(np.sum(~self.solved))
 
 
-def reference_waypoints(reference, duration: float, ts_ns: int, horizon: int):
-    """All waypoints a reference node would stream over a run: spacing Ts, past the horizon's end."""
+def reference_waypoints(reference, duration: float, ts_ns: int, horizon: int, settings=None):
+    """All waypoints a reference node would stream over a run: spacing Ts, past the horizon's end.
+    With the controller's MPCSettings ``settings`` they reach as far as the covers rule the nodes
+    use asks of the last step (:func:`lpv_mpc_controller.horizon.covers`: the horizon plus the
+    actuation delay), and never fewer than ``horizon + 3`` past it."""
     steps = int(round(duration * NS_PER_S / ts_ns))
-    return sample_waypoints(reference, 0, steps + horizon + 3, ts_ns), steps
+    past = horizon + 3
+    if settings is not None:
+        past = max(past, -(-horizon_span_ns(settings) // ts_ns) + 2)
+    return sample_waypoints(reference, 0, steps + past, ts_ns), steps
 
 
 def simulate(reference, cfg: ControllerConfig, *, duration: float | None = None,
@@ -90,7 +97,7 @@ def simulate(reference, cfg: ControllerConfig, *, duration: float | None = None,
     if getattr(reference, "untimed", False):
         wp, steps = reference.untimed_waypoints(), int(round(duration * NS_PER_S / ts_ns))
     else:
-        wp, steps = reference_waypoints(reference, duration, ts_ns, cfg.mpc.horizon)
+        wp, steps = reference_waypoints(reference, duration, ts_ns, cfg.mpc.horizon, cfg.mpc)
     x0 = reference.initial_state() if x0 is None else np.asarray(x0, dtype=float)
     if plant is None or isinstance(plant, PlantConfig):
         plant_cfg = plant or PlantConfig()

@@ -68,3 +68,15 @@ def test_replay_schedule_gives_the_window_the_lockstep_node_waits_for(delay):
     host.inputs.waypoints = b
     policy.on_path(b, "map")
     assert used == [want] and not policy.queue
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.05, 0.1, 0.5])
+def test_the_offline_loop_streams_what_the_covers_rule_asks_of_its_last_step(delay):
+    """lpv_mpc_av.sim samples its waypoints by the nodes' rule: the last step's horizon, delay
+    included, is covered (with a 0.5 s delay the old count, Np + 3 steps, fell short)."""
+    from av_foundation.references import make_reference
+    from lpv_mpc_av.sim import reference_waypoints
+    settings = MPCSettings(horizon=10, control_horizon=10, actuation_delay=delay)
+    wp, steps = reference_waypoints(make_reference("ramp"), 2.0, settings.ts_ns, settings.horizon, settings)
+    assert covers(wp, (steps - 1) * settings.ts_ns, settings)
+    assert not covers(wp, (steps + 2) * settings.ts_ns, settings)  # and no more than that
