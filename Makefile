@@ -34,6 +34,7 @@ $(STAMP): setup.py setup.cfg requirements-ros.txt package.xml $(DATA_FILES)
 	$(BIN)/python -c "import setuptools" 2>/dev/null || $(BIN)/python -m pip install -q setuptools
 	PYTHONWARNINGS=ignore $(BIN)/python setup.py -q install_data --install-dir=$(CURDIR)/$(VENV)
 	$(BIN)/python -m lpv_mpc_av.tools.build_interfaces $(CURDIR)/$(VENV)
+	$(BIN)/python -m lpv_mpc_av.tools.warm_cache
 	touch $(STAMP)
 
 # The same package on the ROS 2 Jazzy wheels (Python 3.11), with a prerequisite list of its own.
@@ -43,6 +44,7 @@ $(JAZZY_STAMP): setup.py setup.cfg requirements-ros-jazzy.txt package.xml $(DATA
 	$(JAZZY_BIN)/python -m pip install -q -e '.[ros-jazzy,test]'
 	$(JAZZY_BIN)/python -c "import setuptools" 2>/dev/null || $(JAZZY_BIN)/python -m pip install -q setuptools
 	PYTHONWARNINGS=ignore $(JAZZY_BIN)/python setup.py -q install_data --install-dir=$(CURDIR)/$(JAZZY_VENV)
+	$(JAZZY_BIN)/python -m lpv_mpc_av.tools.warm_cache
 	touch $(JAZZY_STAMP)
 
 demo: $(STAMP)

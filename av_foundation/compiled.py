@@ -106,7 +106,8 @@ def kernel_dependencies(path: pathlib.Path, root: pathlib.Path, text: str | None
 
 def kernel_sources(root: pathlib.Path | None = None) -> list[pathlib.Path]:
     """Every source file that may define or call kernels under ``root`` (default: the tree this
-    module is in): its compiled.py, each file of the package's Python packages that imports it,
+    module is in): its compiled.py, each file of the package's Python packages that imports it
+    and compiles a function with it,
     and the project modules their kernels take names from (:func:`kernel_dependencies`; read as
     text, nothing imported)."""
     root = (root or _package_root()).resolve()
@@ -116,7 +117,9 @@ def kernel_sources(root: pathlib.Path | None = None) -> list[pathlib.Path]:
         for path in sorted((root / pkg).rglob("*.py")):
             try:
                 text = path.read_text(encoding="utf-8", errors="replace")
-                if "compiled" in text and MARKER.search(text):
+                # a file that imports this module and compiles something (a module that only reads
+                # COMPILED or CACHE_DIR defines no kernel)
+                if "compiled" in text and MARKER.search(text) and (_JITTED.search(text) or _JIT_CALL.search(text)):
                     files.add(path.resolve())
                     files.update(kernel_dependencies(path, root, text))
             except OSError:

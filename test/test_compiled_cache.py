@@ -82,9 +82,14 @@ def test_the_digest_does_not_depend_on_where_the_tree_is(tree, tmp_path):
                                       "from av_foundation import (model,\n    compiled)",
                                       "import av_foundation.compiled"])
 def test_a_new_file_that_imports_compiled_is_a_kernel_source(tree, spelling):
+    """A file that imports compiled, however spelt, and compiles a function with it is a kernel
+    source; one that only reads a flag of it (COMPILED, CACHE_DIR) or imports something else is not."""
     new = tree / "av_plant_sim" / "new_kernels.py"
-    new.write_text(f"{spelling}\n")
+    jit = "jit" if spelling.endswith("import jit") else "compiled.jit"
+    new.write_text(f"{spelling}\n\n\n@{jit}\ndef f(x):\n    return x + 1.0\n")
     assert new.resolve() in compiled.kernel_sources(tree)
+    new.write_text(f"{spelling}\n\nUSE = compiled.COMPILED\n")
+    assert new.resolve() not in compiled.kernel_sources(tree)
     new.write_text("from av_foundation import model\n")
     assert new.resolve() not in compiled.kernel_sources(tree)
 
