@@ -32,6 +32,11 @@ Two modes (parameter ``mode``), each a timing policy of its own:
   after ``duration`` (default: the scenario's). The trajectory relative to t0 equals
   :func:`lpv_mpc_av.sim.simulate` of the same scenario and controller.
 
+Faults of the stack (realtime only, :mod:`av_plant_sim.faults`): the command watchdog stops the
+vehicle under control when no command came for ``command_timeout`` s, and a gap longer than
+``max_gap`` (the plant got no CPU) pauses the run's clock instead of being integrated; both are
+reported on /diagnostics (``<node>: plant``) and in the trajectory CSV.
+
 Exit status: 0 when the scenario ran its duration; 3 (``EXIT_RUN_FAILED``) when the run failed:
 the vehicle went more than ``abort_error_m`` from the reference or left the model's domain (the
 log line says which and when); 2 for a bad configuration.
@@ -106,6 +111,14 @@ def specs() -> list[Spec]:
              read_only=True),
         Spec("abort_error_m", 100.0, "end the run as failed (exit 3) when more than this from the reference "
              "(0 = never), as lpv_mpc_av.sim.simulate does", 0.0, 1e9, True),
+        Spec("command_timeout", 0.25, "realtime: no command for this many seconds starts the command watchdog: "
+             "a controlled stop at watchdog_deceleration, steering held, until commands return (0 = off)",
+             0.0, 60.0, True),
+        Spec("watchdog_deceleration", 3.0, "realtime: the command watchdog's deceleration [m/s^2] (Vx is "
+             "clamped just above the model's domain limit, never negative)", 0.1, 20.0, True),
+        Spec("max_gap", 1.0, "realtime: a wall gap between two integrations longer than this [s] is a "
+             "starvation (machine overloaded): not integrated, the run's clock paused, reported (0 = integrate "
+             "any gap, in substeps)", 0.0, 3600.0, True),
         Spec("resend_period", 0.5, "lockstep: re-send the state after this many wall seconds without a "
              "command", 0.01, 60.0),
         Spec("start_subscribers", 1, "realtime: vehicle/start subscribers (the reference node) to wait for "

@@ -5,19 +5,27 @@ current time, once vehicle/state has ``min_subscribers`` subscribers (the contro
 recorder: ``lpv-mpc run --bag`` sets 2) and vehicle/start ``start_subscribers`` subscribers (the
 reference node) for ``start_settle`` seconds (DDS discovery is not symmetric: so the reference
 hears t0 at once, and no controller answers a held vehicle for long); t0 is the first command's
-arrival. Then the plant integrates at ``integration_rate`` with the latest command held, publishes
-at ``publish_rate`` and ends after ``duration`` seconds.
+arrival. Then the plant integrates at ``integration_rate`` with the latest command held (a wall
+gap in substeps of at most 1 / ``integration_rate``), publishes at ``publish_rate`` and ends after
+``duration`` seconds of the run's clock (the node clock less the starvation pauses).
+
+The command watchdog (``command_timeout``, ``watchdog_deceleration``) and starvation (``max_gap``)
+are :mod:`av_plant_sim.faults`; their status goes to /diagnostics (``<node>: plant``).
 """
 from __future__ import annotations
 
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.duration import Duration
 
 from av_foundation.msg_math import NS_PER_S
 from av_foundation.ros import conv as C
+from av_foundation.ros import qos as Q
+from av_foundation.ros import topics as T
 from av_foundation.ros.params import REALTIME, ConfigError
 from av_foundation.ros.topics import START
+from av_plant_sim.faults import STATUS_PERIOD_NS, WATCHDOG_VX_MARGIN, Faults
 from av_plant_sim.policy import TimingPolicy
 from av_plant_sim.vehicle import PlantDomainError
 
@@ -46,6 +54,13 @@ class Realtime(TimingPolicy):
         self.start_ready_since = None  # wall time since the vehicle/start subscribers are matched
         self.start_acked = None        # wall seconds from the start until every subscriber acknowledged it
         self.ack_warned = False
+        self.period_ns = max(1, int(round(NS_PER_S / v["integration_rate"])))
+        self.paused_ns = 0             # starvation gaps: the run's clock stood still
+        self.faults = Faults(v["command_timeout"], v["watchdog_deceleration"], v["max_gap"],
+                             node.plant.vx_min_domain + WATCHDOG_VX_MARGIN, node.vehicle.mu * node.vehicle.g)
+        self.diag_pub = node.create_publisher(DiagnosticArray, T.DIAGNOSTICS, Q.offered(T.DIAGNOSTICS))
+        self.status_name = f"{node.get_fully_qualified_name()}: plant"
+        self.last_status_ns = None
         node.create_timer(1.0 / v["integration_rate"], self.integrate)
         node.create_timer(1.0 / v["publish_rate"], self.publish)
         node.get_logger().info(
@@ -79,6 +94,10 @@ class Realtime(TimingPolicy):
                              "(start_subscribers:=0 if your reference does not use vehicle/start)")
             return  # held: discovery is still going on
         self.u_hold = (float(u[0]), float(u[1]))
+        now = node.get_clock().now().nanoseconds
+        ended = self.faults.command(now)
+        if ended is not None:
+            node.get_logger().info(f"commands resumed after {ended:.2f} s under the command watchdog")
         if not node.started:
             t0 = node.get_clock().now().nanoseconds
             self.t_state_ns = t0
@@ -101,6 +120,10 @@ class Realtime(TimingPolicy):
             self.ack_warned = True
             node.get_logger().warning(f"{node.resolve_topic_name(START)} not acknowledged {since:.1f} s after t0")
 
+    def run_s(self, t_ns: int) -> float:
+        """Seconds of the run's clock at node-clock time t_ns (the starvation pauses left out)."""
+        return (t_ns - self.node.origin_ns - self.paused_ns) / NS_PER_S
+
     def integrate(self):
         node = self.node
         if node.exit_code is not None or not node.started or node.aborted:
@@ -108,21 +131,53 @@ class Realtime(TimingPolicy):
         now = node.get_clock().now().nanoseconds
         if now <= self.t_state_ns:
             return
+        faults = self.faults
+        if faults.starved(now - self.t_state_ns, now):
+            gap = (now - self.t_state_ns) / NS_PER_S
+            self.paused_ns += now - self.t_state_ns
+            node.get_logger().warning(f"plant starved for {gap:.2f} s (machine overloaded; max_gap "
+                                      f"{faults.max_gap_ns / NS_PER_S:g} s): the gap is not integrated, the run's "
+                                      f"clock paused at t = {self.run_s(now):.2f} s, the state held")
+            self.t_state_ns = now
+            self.report(now)
+            return
+        t = self.t_state_ns
         try:
-            node.plant.step(self.u_hold, (now - self.t_state_ns) / NS_PER_S)
+            while t < now:
+                h_ns = min(self.period_ns, now - t)
+                h = h_ns / NS_PER_S
+                fired = faults.fires
+                u = faults.input(t, self.u_hold, node.plant.x[0], h)
+                if faults.fires != fired:
+                    node.get_logger().warning(faults.status(t)[1])
+                if u is not None:
+                    node.plant.step(u, h)
+                t += h_ns
         except PlantDomainError as exc:
-            node.aborted = f"plant left its domain at t = {(now - node.origin_ns) / NS_PER_S:.2f} s: {exc}"
+            node.aborted = f"plant left its domain at t = {self.run_s(t):.2f} s: {exc}"
             node.finish()
             return
         self.t_state_ns = now
+        self.report(now)
         if node.abort_error_m and now >= self.next_check_ns:
             self.next_check_ns = now + ABORT_CHECK_PERIOD_NS
-            node.check_divergence((now - node.origin_ns) / NS_PER_S)
+            node.check_divergence(self.run_s(now))
             if node.aborted:
                 node.finish()
                 return
-        if now - node.origin_ns >= node.duration * NS_PER_S:
+        if self.run_s(now) >= node.duration:
             node.finish()
+
+    def report(self, now_ns: int) -> None:
+        """The /diagnostics status: about once a second, at once when the faults changed."""
+        faults = self.faults
+        if not faults.changed and self.last_status_ns is not None and now_ns - self.last_status_ns < STATUS_PERIOD_NS:
+            return
+        faults.changed = False
+        self.last_status_ns = now_ns
+        level, message = faults.status(now_ns)
+        values = {"run_s": self.run_s(now_ns), **faults.values(now_ns)}
+        self.diag_pub.publish(C.diagnostic_array(now_ns, self.status_name, level, message, values))
 
     def publish(self):
         node = self.node
@@ -157,4 +212,7 @@ class Realtime(TimingPolicy):
         return t, None if rows and rows[-1][0] == t else (t, self.node.plant.x, self.u_hold)
 
     def info(self) -> dict:
-        return {"start_acked_s": self.start_acked}
+        return {"start_acked_s": self.start_acked, **self.faults.info(self.t_state_ns)}
+
+    def summary(self, sim_s: float, wall_s: float) -> str:
+        return self.faults.summary(self.t_state_ns)

@@ -2,6 +2,12 @@
 metrics and achieved figures from the plant's trajectory, the bag checked against it and annotated
 for ``lpv-mpc replay-check``, the judgement (outcome completed | failed | incomplete | error, with
 what was not achieved) and the printed summary.
+
+The real-time plant's faults (:mod:`av_plant_sim.faults`) are part of it: the command watchdog
+(``result["watchdog"]``: how often it fired and for how long; reported, the run is judged as
+usual) and starvation (``result["starvation"]``: the plant got no CPU for longer than its
+``max_gap``; the run's clock paused, so the run is ``incomplete`` with "plant starved for X s
+(machine overloaded)", never a vehicle failure).
 """
 from __future__ import annotations
 
@@ -31,6 +37,7 @@ def add_trajectory(result: dict, traj: pathlib.Path, reference, cfg, sim: bool) 
         result["hold_wall_s"] = float(info["hold_wall_s"])
     if "start_acked_s" in info:  # realtime: when the reference had acknowledged vehicle/start
         result["start_acked_s"] = None if info["start_acked_s"] == "None" else float(info["start_acked_s"])
+    add_faults(result, info)
     if len(t_ns) > 1:
         t = (t_ns - origin) / NS_PER_S
         qp_fail = result.get("controller_summary", {}).get("qp_failures", 0)
@@ -43,6 +50,33 @@ def add_trajectory(result: dict, traj: pathlib.Path, reference, cfg, sim: bool) 
                 result["realtime_factor"] = float(t[-1]) / max(result["loop_wall_s"], 1e-9)
     else:
         result["sim_time_s"] = result["achieved_duration_s"] = 0.0
+
+
+def add_faults(result: dict, info: dict) -> None:
+    """The watchdog's and the starvation's figures of the trajectory's ``# key: value`` lines."""
+    if "watchdog_fires" in info:
+        result["watchdog"] = {"fires": int(info["watchdog_fires"]), "s": float(info["watchdog_s"])}
+    if "starvations" in info:
+        result["starvation"] = {"count": int(info["starvations"]), "s": float(info["starved_s"]),
+                                "max_s": float(info.get("starved_max_s", 0.0))}
+
+
+def starvation_text(result: dict) -> str:
+    s = result.get("starvation") or {}
+    if not s.get("count"):
+        return ""
+    return (f"plant starved for {s['s']:.2f} s (machine overloaded): {s['count']} gap(s), the longest "
+            f"{s['max_s']:.2f} s, not integrated; the run's clock paused")
+
+
+def faults_text(result: dict) -> str:
+    """One line on the real-time plant's faults ('' when there were none)."""
+    w = result.get("watchdog") or {}
+    parts = [f"command watchdog fired {w['fires']}x for {w['s']:.2f} s in all (no command for longer than "
+             "command_timeout: the plant stopped the vehicle)"] if w.get("fires") else []
+    if starvation_text(result):
+        parts.append(starvation_text(result))
+    return "; ".join(parts)
 
 
 def check_bag(result: dict, bag_dir, traj: pathlib.Path, ns: str) -> None:
@@ -73,6 +107,8 @@ def judge(result: dict, duration: float, ts: float, sim: bool) -> None:
     result["steps_requested"] = steps_req
     if result["outcome"] in ("completed", "failed"):
         issues = result["issues"]
+        if starvation_text(result):
+            issues.insert(0, starvation_text(result))
         if result["outcome"] == "completed":
             achieved = result.get("achieved_duration_s", 0.0)
             if achieved < duration - (0.5 * ts if sim else max(2 * ts, 0.05)):
@@ -129,6 +165,8 @@ def print_summary(r: dict) -> None:
               f"{(r.get('origin_ns') or 0) / NS_PER_S:.3f} s; nothing of the scenario is lost to the start-up)")
     if r.get("error"):
         print(f"error: {r['error']}" if r.get("outcome") != "failed" else f"  {r['error']}")
+    if faults_text(r):
+        print(f"  faults: {faults_text(r)}")
     m = r.get("metrics")
     if m:
         print(f"  cross-track max {m['cross_track_max_m']:.4f} m, rms {m['cross_track_rms_m']:.4f} m; "
