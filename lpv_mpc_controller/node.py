@@ -63,7 +63,7 @@ from lpv_mpc_controller.inputs import Inputs, StateIn
 from lpv_mpc_controller.lockstep import Lockstep
 from lpv_mpc_controller.node_params import LOCKSTEP, REALTIME, specs
 from lpv_mpc_controller.realtime import Realtime
-from lpv_mpc_controller.status import Status, fmt_s, incompatible_qos_text, step_values
+from lpv_mpc_controller.status import STALL_MIN_S, STALL_PERIODS, Status, fmt_s, incompatible_qos_text, step_values
 
 NODE_NAME = "controller"
 COMPONENT = "mpc"                 # /diagnostics status: "<fully qualified node name>: mpc"
@@ -113,7 +113,7 @@ class ControllerNode(rclpy.node.Node):
         self.stepper = Stepper(self.core, self.policy, self.faults, self.counters, path_frame=v["path_frame"],
                                state_frame=v["state_frame"])
         self.status_name = f"{self.get_fully_qualified_name()}: {COMPONENT}"
-        self.status = Status(self.get_logger())
+        self.status = Status(self.get_logger(), stall_s=max(STALL_PERIODS * self.ts_ns / NS_PER_S, STALL_MIN_S))
         self.inputs = Inputs(self)
         self.step_path = None                 # the (waypoints, frame) the current step uses
         self.last_used = None                 # stamp of the latest state a command answered
@@ -243,6 +243,7 @@ class ControllerNode(rclpy.node.Node):
     # -------------------------------------------------------------- callbacks
     def on_state(self, msg):
         t_recv = time.perf_counter()
+        self.status.heard("state")
         try:
             t_ns, x = C.state_from_msg(msg)
             self.inputs.on_state(t_ns, x, msg.header.frame_id, t_recv)
@@ -295,6 +296,7 @@ class ControllerNode(rclpy.node.Node):
             self.status.wait_reason = None
             self.get_logger().info(f"first command, for the state stamped {fmt_s(s.t_ns)}")
         self.last_cmd, self.last_used = msg, s.t_ns
+        self.status.heard("command")
         try:
             self._after_step(s, cmd, t_end - t_start, t_end, pub_ns, deadline)
         except Exception as exc:  # noqa: BLE001 - reporting must not kill the node either

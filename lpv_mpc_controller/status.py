@@ -2,6 +2,13 @@
 ``<node>: mpc`` on /diagnostics: level, message, when the next one is due), the start-up wait,
 log throttling, and the per-step figures of ``controller/debug`` (docs/controller_node.md,
 "Diagnostics"). No ROS imports: the node passes its logger and publishes what this builds.
+
+The status is a heartbeat: it goes out at a fixed rate of the node clock (or of wall time while
+the node clock stands still) whether or not a command can be computed, numbered (``heartbeat``),
+and says what the node waits for: before the first command the missing input (:meth:`Status.wait`),
+after it, when no command went out for ``stall_s`` wall seconds, WARN "alive, no command for X s:
+waiting for a new state ..." (:meth:`Status.liveness`), so a supervisor tells a node that is alive
+but starved of input from a dead one (no status at all).
 """
 from __future__ import annotations
 
@@ -12,6 +19,7 @@ from av_foundation.msg_math import NS_PER_S
 from lpv_mpc_controller.core import ERROR, OK, WARN
 
 LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR"}
+STALL_PERIODS, STALL_MIN_S = 5, 0.5  # no command for max(5 Ts, 0.5 s) wall: "alive, waiting for ..."
 IMMEDIATE_GAP_S = 0.05  # level changes go out at once, at most one per this many wall seconds
 
 
@@ -26,8 +34,11 @@ class Status:
     condition's level at most once per period per kind; :meth:`wait` / :meth:`waiting` hold why
     there is no command yet."""
 
-    def __init__(self, logger):
+    def __init__(self, logger, stall_s: float = math.inf):
         self.logger = logger
+        self.stall_s = stall_s                 # no command for this many wall seconds: "alive, waiting"
+        self.heard_wall: dict[str, float] = {}  # time.monotonic() of the latest "state" and "command"
+        self.seq = 0                           # statuses published (the heartbeat's number)
         self.level, self.message = WARN, "starting: no state or reference yet"
         self.report = None                     # (level, message) the next status carries
         self.last_warn = self.last_error = ""  # the latest of each (a status shows only the current one)
@@ -84,17 +95,43 @@ class Status:
                 (now_ns <= last and time.monotonic() - self.last_wall >= period) or now_ns < last)
 
     def take(self):
-        """(level, message) of the status to publish now."""
-        return self.report if self.report is not None else (self.level, self.message)
+        """(level, message) of the status to publish now: the liveness WARN in place of an OK."""
+        out = self.report if self.report is not None else (self.level, self.message)
+        alive = self.liveness()
+        return alive if alive is not None and alive[0] > out[0] else out
+
+    def heard(self, what: str) -> None:
+        """A ``"state"`` arrived or a ``"command"`` went out (now, wall clock)."""
+        self.heard_wall[what] = time.monotonic()
+
+    def liveness(self, now: float | None = None):
+        """After the first command: (WARN, "alive, no command for X s: waiting for ...") when no
+        command went out for ``stall_s`` wall seconds, else None."""
+        cmd = self.heard_wall.get("command")
+        now = time.monotonic() if now is None else now
+        if cmd is None or now - cmd < self.stall_s:
+            return None
+        st = self.heard_wall.get("state")
+        if st is None or st <= cmd:
+            what = ("a new state (none since the last command" if st is None else
+                    f"a new state (the last arrived {now - st:.1f} s ago, before the last command") + \
+                "): is the plant or state source running?"
+        else:
+            what = (f"a state it can answer (states arrive, the last {now - st:.1f} s ago, but none led to a "
+                    "command: stale, out of order or waiting for /clock)")
+        return WARN, f"alive, no command for {now - cmd:.1f} s: waiting for {what}"
 
     def published(self, level, now_ns: int, wall: float) -> None:
+        self.seq += 1
         self.published_level = level
         self.report = None
         self.last_node_ns, self.last_wall = now_ns, wall
         self.dirty = False
 
     def values(self) -> dict:
-        return {"waiting_for": self.wait_reason or "", "last_warn": self.last_warn, "last_error": self.last_error}
+        alive = self.liveness()
+        waiting = self.wait_reason or (alive[1].split("waiting for ", 1)[1] if alive else "")
+        return {"heartbeat": self.seq + 1, "waiting_for": waiting, "last_warn": self.last_warn, "last_error": self.last_error}
 
     # ------------------------------------------------------------ waiting before the first command
     def wait(self, reason: str, since: float | None, level: int = WARN) -> None:
