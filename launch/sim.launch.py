@@ -11,8 +11,12 @@ The run starts when the controller's first command reaches the plant (``vehicle/
 t0 to the reference), so start-up order and time do not matter. In lockstep the plant publishes
 the run's clock and the other nodes follow it (they set use_sim_time themselves); with a namespace
 that clock is ``<namespace>/clock`` (or ``clock_topic:=``). The plant exits when the run is over,
-which ends the launch: exit 0 completed, 3 the run failed (diverged or left the model's domain),
-reported in the log. What each node gets is :func:`lpv_mpc_av.launch_spec.sim_nodes` (also used by
+which ends the launch (:func:`lpv_mpc_av.launch_spec.plant_exit`): the plant's exit 0 (completed)
+ends it with exit 0; any other (3: the run failed, diverged or left the model's domain; 2: bad
+configuration; a signal) is raised in the exit handler, so ``ros2 launch`` stops the other nodes and
+exits 1 (launch passes no exit code through its Shutdown event), the log saying which. A launch
+stopped before the plant finished (Ctrl-C) logs that the run was INTERRUPTED (and exits 0: launch
+sets no code for a signal). What each node gets is :func:`lpv_mpc_av.launch_spec.sim_nodes` (also used by
 the tests, which cannot run ``ros2 launch`` without a ROS install). Without a ROS install,
 ``lpv-mpc run`` starts the same three nodes.
 """
@@ -22,22 +26,25 @@ from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, LogInfo, OpaqueFunction, RegisterEventHandler
 from launch.conditions import IfCondition
-from launch.event_handlers import OnProcessExit
+from launch.event_handlers import OnProcessExit, OnShutdown
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from lpv_mpc_av.launch_spec import LAUNCH_ARGUMENTS, PACKAGE, sim_nodes
+from lpv_mpc_av.launch_spec import LAUNCH_ARGUMENTS, PACKAGE, plant_exit, shutdown_note, sim_nodes
 
-EXIT_MEANING = {0: "the run completed", 2: "bad configuration (see the plant's log)",
-                3: "the run FAILED: the vehicle diverged or left the model's domain (see the plant's log)"}
+_PLANT = {"code": None}  # the plant's exit code once it has exited
 
 
 def _plant_exited(event, _context):
-    code = event.returncode
-    what = EXIT_MEANING.get(code, f"the plant stopped with exit code {code} (see its log)")
-    return [LogInfo(msg=f"plant exited with code {code}: {what}"),
-            EmitEvent(event=Shutdown(reason=f"plant exit {code}: {what}"))]
+    _PLANT["code"] = event.returncode
+    reason = plant_exit(event.returncode)  # raises RunFailed for a non-zero code: ros2 launch exits 1
+    return [LogInfo(msg=reason), EmitEvent(event=Shutdown(reason=reason))]
+
+
+def _shutting_down(event, _context):
+    note = shutdown_note(getattr(event, "reason", ""), _PLANT["code"])
+    return [LogInfo(msg=note)] if note else None
 
 
 def _launch_setup(context, *_args, **_kwargs):
@@ -52,7 +59,7 @@ def _launch_setup(context, *_args, **_kwargs):
     plant = actions[-1]
     done = RegisterEventHandler(OnProcessExit(target_action=plant, on_exit=_plant_exited),
                                 condition=IfCondition(LaunchConfiguration("shutdown_when_done")))
-    return actions + [done]
+    return actions + [done, RegisterEventHandler(OnShutdown(on_shutdown=_shutting_down))]
 
 
 def generate_launch_description():

@@ -7,11 +7,18 @@ to ``launch_ros.actions.Node``; :func:`ros_args` turns one into the ``--ros-args
 that ``launch_ros`` builds from it (``-r __node:=`` / ``-r __ns:=``, ``--params-file`` for each
 file and for the overrides written to a file keyed by the node's fully qualified name, ``-r`` for
 each remapping).
+
+How the launch ends is decided here too: :func:`plant_exit` turns the plant's exit code into the
+launch's end (``launch`` cannot pass an exit code through its Shutdown event: a failed run is
+raised as :class:`RunFailed`, which ``ros2 launch`` logs and answers with exit code 1),
+:func:`shutdown_note` names an interrupted run.
 """
 from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+
+from av_foundation.exit_codes import EXIT_CONFIG, EXIT_OK, EXIT_RUN_FAILED
 
 PACKAGE = "lpv_mpc_av"
 MODES = ("realtime", "lockstep")
@@ -27,6 +34,36 @@ LAUNCH_ARGUMENTS = (
      "(so several lock-step vehicles can share a domain)"),
     ("shutdown_when_done", "true", "end the launch when the plant has finished the run"),
 )
+
+
+EXIT_MEANING = {EXIT_OK: "the run completed", EXIT_CONFIG: "bad configuration (see the plant's log)",
+                EXIT_RUN_FAILED: "the run FAILED: the vehicle diverged or left the model's domain (see the plant's log)"}
+
+
+class RunFailed(RuntimeError):
+    """The plant ended with a non-zero exit code: raised in the launch's exit handler, so that
+    ``ros2 launch`` shuts everything down and exits non-zero (1: launch's code for an exception)."""
+
+
+def plant_exit(code) -> str:
+    """The launch's end for the plant's exit ``code``: the Shutdown reason when the run completed;
+    raises :class:`RunFailed` otherwise (a signal: a negative code)."""
+    if code == EXIT_OK:
+        return f"plant exit 0: {EXIT_MEANING[EXIT_OK]}"
+    if code is not None and code < 0:
+        what = f"the plant was killed by signal {-code}: the run did not finish"
+    else:
+        what = EXIT_MEANING.get(code, f"the plant stopped with exit code {code} (see its log)")
+    raise RunFailed(f"plant exited with code {code}: {what}")
+
+
+def shutdown_note(reason: str, plant_code) -> str | None:
+    """What to log when the launch shuts down: None after the plant's own end (``plant_code`` is
+    its exit code), else that the run was interrupted (ros2 launch exits 0 on Ctrl-C: launch
+    sets no code for a signal; the plant's trajectory says ``stopped by a signal``)."""
+    if plant_code is not None:
+        return None
+    return f"INTERRUPTED before the plant finished the run ({reason or 'shutdown'}): the run is incomplete"
 
 
 @dataclass
