@@ -12,7 +12,8 @@ each command and is unaffected): the command watchdog and starvation.
   nominal period (1 / ``integration_rate``); a gap longer than ``max_gap`` (the process got no
   CPU: machine overloaded) is not integrated. The run's clock pauses: the state is held across
   the gap, the gap does not count toward ``duration`` nor toward the command silence, and the
-  run is reported as starved, never as a vehicle failure.
+  run is reported as starved, never as a vehicle failure (only the plant's clock pauses: the
+  reference and the controller keep the node clock).
 
 Both go to /diagnostics (status ``<node>: plant``: WARN while the watchdog holds or just after a
 starvation, OK otherwise, at about 1 Hz and at once on a change) and to the trajectory CSV's

@@ -206,7 +206,10 @@ class PlantNode(Node):
         except P.ParameterError as exc:
             raise ConfigError(str(exc)) from None
         try:
-            return make_plant(self.plant_cfg, self.vehicle, x0, substeps=v["substeps"])
+            plant = make_plant(self.plant_cfg, self.vehicle, x0, substeps=v["substeps"])
+            plant.step((0.0, self.vehicle.mu * self.vehicle.g), 1e-3)  # the compiled kernel loaded now, not
+            plant.reset(x0)                                           # in the run's first step (a gap)
+            return plant
         except (PlantDomainError, ValueError) as exc:
             raise ConfigError(f"initial_state: {exc}") from None
 

@@ -54,6 +54,11 @@ class Driver(SpinningNode):
         self.node.create_subscription(Odometry, C.STATE, self.on_state,
                                       QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self.on_diag, 50)
+        from std_msgs.msg import Header
+        from av_foundation.ros import qos as Q
+        from av_foundation.ros import topics as T
+        self.t0 = None
+        self.node.create_subscription(Header, T.START, self.on_start, Q.requested(T.START))
         self.node.create_timer(0.05, self.tick)
 
     def tick(self):
@@ -62,6 +67,18 @@ class Driver(SpinningNode):
             self.pub.publish(C.command_msg(now, self.u))
             with self.lock:
                 self.sent.append((now, self.u))
+
+    def on_start(self, msg):
+        self.t0 = C.stamp_ns(msg.stamp)
+
+    def wait_start(self, proc, timeout: float) -> int:
+        """Until the plant published vehicle/start (its first command arrived); t0."""
+        end = time.monotonic() + waits.patient(timeout)
+        while self.t0 is None:
+            assert proc.poll() is None, f"the plant exited with {proc.returncode}"
+            assert time.monotonic() < end, "the plant did not start"
+            time.sleep(0.02)
+        return self.t0
 
     def on_state(self, msg):
         with self.lock:
@@ -126,8 +143,7 @@ def test_command_watchdog_stops_the_vehicle_and_lets_go_when_commands_return(tmp
     driver = Driver("faults_driver", dom)
     proc, csv = start_plant(tmp_path, dom, 6.0)
     try:
-        driver.wait_stamp(1, proc, 60.0)                     # started: the first state
-        t_start = driver.last_stamp()
+        t_start = driver.wait_start(proc, 60.0)
         driver.wait_stamp(t_start + NS_PER_S, proc, 30.0)      # 1 s of commands
         driver.sending = False
         with driver.lock:
@@ -178,7 +194,7 @@ def test_a_watchdog_stop_is_clamped_at_the_domain_limit(tmp_path):
     driver = Driver("faults_driver", dom)
     proc, csv = start_plant(tmp_path, dom, 5.0, ("-p", "watchdog_deceleration:=20.0"))
     try:
-        driver.wait_stamp(1, proc, 60.0)
+        driver.wait_start(proc, 60.0)
         driver.sending = False
         assert finish(proc) == 0, (tmp_path / "plant.log").read_text()
     finally:
@@ -196,8 +212,8 @@ def test_a_starved_plant_pauses_the_run_and_says_so(tmp_path):
     driver.u = (0.02, MUG)  # a gentle curve: Vy, psi, X, Y all move
     proc, csv = start_plant(tmp_path, dom, 4.0)
     try:
-        driver.wait_stamp(1, proc, 60.0)
-        driver.wait_stamp(driver.last_stamp() + NS_PER_S, proc, 30.0)
+        t_start = driver.wait_start(proc, 60.0)
+        driver.wait_stamp(t_start + NS_PER_S, proc, 30.0)
         os.kill(proc.pid, signal.SIGSTOP)
         stopped = time.time_ns()
         time.sleep(3.0)
@@ -217,7 +233,9 @@ def test_a_starved_plant_pauses_the_run_and_says_so(tmp_path):
     assert np.max(step) <= VX0 * 1.0, np.max(step)
     assert np.max(np.abs(np.diff(states[:, 0]))) < 0.1
     gap = int(np.argmax(np.diff(t_ns)))
-    assert (t_ns[gap + 1] - t_ns[gap]) / NS_PER_S >= 2.9 and step[gap] < 1e-9  # the state held across it
+    dt_gap = (t_ns[gap + 1] - t_ns[gap]) / NS_PER_S
+    # the state held across it: the vehicle moved only for the time outside the starvation
+    assert dt_gap >= 2.9 and step[gap] <= VX0 * (dt_gap - float(info["starved_max_s"])) + 1e-6, step[gap]
     # the run's clock paused: 4 s of run time took at least 4 + 2.9 s of stamps
     assert (t_ns[-1] - t_ns[0]) / NS_PER_S >= 6.9
     starved = [s for s in driver.statuses if s[1] == 1 and "plant starved for" in s[2]]
