@@ -12,8 +12,8 @@ set the base to keep suites apart for sure.
 
 Offsets in use: 1-9 test_ros_nodes, 10-20 test_ros_loop, 21 test_ros_install, 22-24
 test_report_replay, 25 test_demo, 26-27 test_colcon, 28-29 test_dds_profile; 30-39 test_ros_paths,
-test_plants_ros, test_ros_commands and test_ros_run_nodes (one after another, each stopping its
-nodes before the next test starts, so they share the ten offsets).
+test_plants_ros, test_ros_commands, test_ros_run_nodes and test_plant_faults (one after another,
+each stopping its nodes before the next test starts, so they share the ten offsets).
 """
 import os
 import subprocess
