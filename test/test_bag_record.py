@@ -177,11 +177,15 @@ def test_topics_parameter_selects_what_is_recorded(tmp_path):
     udp, dom = udp_only_profile(tmp_path), domains.domain(19)
     rec = _recorder(bag, tmp_path, "--topics", "/vehicle/state", "/reference/full_path",
                     "/not/published", profile=udp, domain_id=dom)
+    go = tmp_path / "go"
     try:
-        pub = _publisher(tmp_path, "--rate", RATE, "--sim-duration", 1, "--speed", 1,
-                         "--wait-topics", "/vehicle/state", "--wait-subscribers", 60, profile=udp, domain_id=dom)
+        pub = _publisher(tmp_path, "--rate", RATE, "--sim-duration", 1, "--speed", 1, "--wait-topics", "/vehicle/state",
+                         "--wait-subscribers", 120, "--start-file", str(go), profile=udp, domain_id=dom)
+        # the publisher starts when the recorder has subscribed (its log says so), not when the
+        # graph shows some /vehicle/state reader: the recorder must have found the publisher first
+        assert wait_for_text(rec, "recording /vehicle/state", 120), ("the recorder never saw the publisher", rec.log_text())
+        go.touch()
         info = last_json_with(pub, "published", timeout=120)
-        assert "recording /vehicle/state" in rec.log_text(), ("the recorder never saw the publisher", rec.log_text())
         assert info["acked"], "the recorder did not acknowledge every sample within the publisher's --ack-timeout"
         n_pub = info["published"]["/vehicle/state"]
         # acknowledged is not yet written: on a loaded machine the recorder may still be taking them

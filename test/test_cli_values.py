@@ -48,7 +48,7 @@ def test_tune_resume_of_a_missing_or_empty_directory_is_an_error(tmp_path, capsy
 def test_sim_plant_params_binary_or_deeply_nested(content, tmp_path, capsys):
     f = tmp_path / "p.yaml"
     f.write_bytes(content)
-    one_line(capsys, ["sim", "--plant", "pacejka", "--plant-params", str(f), "--duration", "1",
+    one_line(capsys, ["sim", "--plant", "pacejka", "--plant-params", str(f), "--preset", "default", "--duration", "1",
                       "--out", str(tmp_path / "o")], "sim", "p.yaml")
 
 

@@ -63,6 +63,9 @@ def main(argv=None) -> int:
     p.add_argument("--ack-timeout", type=float, default=60.0,
                    help="at the end, wait at most this long for every subscriber to acknowledge every sample")
     p.add_argument("--linger", type=float, default=0.0, help="seconds to stay up at the end")
+    p.add_argument("--start-file", default=None, metavar="PATH",
+                   help="after the subscriber wait, publish only once PATH exists (a test's go: the "
+                        "subscriber count also counts readers of other participants in the domain)")
     p.add_argument("--depth", type=int, default=0,
                    help="publisher history depth (default: every message of the run, so that "
                         "no unacknowledged sample is ever overwritten)")
@@ -138,6 +141,11 @@ def main(argv=None) -> int:
     # matched here is matched on the writer's side; a volatile reader that matches the writer
     # later never gets what was published before: give discovery a moment (not a guarantee)
     time.sleep(0.5)
+    if args.start_file:
+        import pathlib
+        go, t_go = pathlib.Path(args.start_file), time.monotonic() + max(args.wait_subscribers, 1.0)
+        while not go.exists() and time.monotonic() < t_go:
+            time.sleep(0.02)
 
     print(json.dumps({"started": True}), flush=True)
     wall0 = time.monotonic()
