@@ -63,6 +63,8 @@ def test_identify_reads_every_command_type(tmp_path, excite_run, command_type):
     from lpv_mpc_av.bag.reader import load_run
     from lpv_mpc_av.cli import main
     from lpv_mpc_av.identify import dataset_from_bag
+    pytest.importorskip(CMD.MESSAGE_TYPES[command_type][1],  # the bag needs the message definition
+                        reason=f"{CMD.MESSAGE_TYPES[command_type][0]} is not built into this venv")
     bag = tmp_path / command_type
     _write_bag(bag, excite_run, command_type)
     assert load_run(bag).command.command_type == command_type
