@@ -289,14 +289,8 @@ def load_csv_path(path, speed: float | None = None, name: str | None = None) -> 
     A header row naming the columns is optional; ``#`` lines are comments.
     """
     path = pathlib.Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark (spreadsheet export) is not data
-    except UnicodeDecodeError:
-        raise ReferenceError(f"cannot read path CSV {path}: not a UTF-8 text file") from None
-    except OSError as exc:
-        raise ReferenceError(f"cannot read path CSV {path}: {exc.strerror or exc}") from None
-    if "\x00" in text:
-        raise ReferenceError(f"cannot read path CSV {path}: binary data (NUL bytes)")
+    from av_foundation.files import read_text
+    text = read_text(path, "path CSV", ReferenceError)  # a byte-order mark (spreadsheet export) is not data
     try:
         rows = [r for r in csv.reader(text.splitlines()) if r and not r[0].lstrip().startswith("#")]
     except csv.Error as exc:

@@ -84,14 +84,8 @@ def _read_yaml(path: pathlib.Path, what: str):
     """The YAML document of a text file; ParameterError (naming the file) for anything unreadable:
     a missing file, a directory, binary or non-UTF-8 bytes, bad YAML (PyYAML also raises ValueError
     on an impossible date, RecursionError on deep nesting)."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise ParameterError(f"cannot read {what} {path}: not a UTF-8 text file") from None
-    except OSError as exc:
-        raise ParameterError(f"cannot read {what} {path}: {exc.strerror or exc}") from None
-    if "\x00" in text:
-        raise ParameterError(f"cannot read {what} {path}: binary data (NUL bytes)")
+    from av_foundation.files import read_text
+    text = read_text(path, what, ParameterError)
     try:
         return yaml.safe_load(text)
     except _YAML_ERRORS as exc:
